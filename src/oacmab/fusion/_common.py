@@ -1,0 +1,49 @@
+"""Shared validation and the per-mixand Laplace step of the fusion rules."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validate import FloatArray, as_float_array, check_labels, n_labels_of
+from ..mixture import GaussianMixture
+from ..update.laplace import _laplace_flat
+
+
+def check_mixture(mixture: Any, name: str = "mixture") -> GaussianMixture:
+    if not isinstance(mixture, GaussianMixture):
+        raise TypeError(f"{name} must be a GaussianMixture, got {type(mixture).__name__}")
+    return mixture
+
+
+def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
+    """Context ``x`` (C,) for a belief of dimension ``d``; returns ``(x, F)``."""
+    ctx = as_float_array(x, "x", ndim=1)
+    return ctx, n_labels_of(dim, ctx.shape[0])
+
+
+def mixand_posteriors(
+    mixture: GaussianMixture, x: FloatArray, label: int, n_labels: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Laplace update of every mixand by one label.
+
+    Returns post_means (M, d), post_covs (M, d, d), log_evidence (M,) = ``log C_u``.
+    """
+    m = mixture.n_components
+    return _laplace_flat(
+        np.asarray(mixture.means),
+        np.asarray(mixture.covs),
+        x,
+        np.full(m, label, dtype=np.int64),
+        n_labels,
+    )
+
+
+def validated(mixture: Any, x: Any, label: Any) -> tuple[GaussianMixture, FloatArray, int, int]:
+    mix = check_mixture(mixture)
+    ctx, n_labels = check_context(x, mix.dim)
+    lab = check_labels(label, n_labels)
+    if lab.ndim != 0:
+        raise ValueError(f"label must be a single integer, got shape {lab.shape}")
+    return mix, ctx, int(lab), n_labels

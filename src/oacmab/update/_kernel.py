@@ -1,0 +1,340 @@
+"""Compiled damped-Newton kernel for the logit-space Laplace approximation (math.md section 1).
+
+For each problem ``b`` with logit prior ``N(m0, S0)`` (``F``-dimensional) and observed label
+``f``, minimise the strictly convex
+
+    g(z) = 0.5 (z - m0)' S0^-1 (z - m0) - z[f] + logsumexp(z)
+
+by Newton's method with Armijo backtracking, starting from ``z = m0``; then return the mode
+``z*``, the Laplace covariance ``Sz = (S0^-1 + diag(p) - p p')^-1``, the log evidence and the
+KL divergence ``KL(N(z*, Sz) || N(m0, S0))``. All matrices are ``F x F`` (``F <= ~50``), so
+hand-written Cholesky factorisations in compiled loops beat LAPACK calls on small batches.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .._validate import FloatArray, IntArray
+
+_ARMIJO = 1e-4
+_MAX_BACKTRACK = 60
+# Reassociation and contraction (FMA) let the compiler vectorise the small dot products; NaN
+# and inf semantics are kept (no "nnan"/"ninf"), so the positive-definiteness tests still work.
+_FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _cholesky(a: FloatArray, out: FloatArray, inv_diag: FloatArray) -> bool:  # pragma: no cover
+    """Lower Cholesky factor of ``a`` (lower triangle read) into ``out`` and the reciprocals
+    of its diagonal into ``inv_diag``; False when ``a`` is not positive definite."""
+    n = a.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= out[j, k] * out[j, k]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        out[j, j] = d
+        inv = 1.0 / d
+        inv_diag[j] = inv
+        for i in range(j + 1, n):
+            t = a[i, j]
+            for k in range(j):
+                t -= out[i, k] * out[j, k]
+            out[i, j] = t * inv
+    return True
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _cho_solve(
+    low: FloatArray, inv_diag: FloatArray, b: FloatArray, out: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """Solve ``(L L') x = b`` given the lower factor ``L`` (upper triangle not read)."""
+    n = low.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= low[i, k] * out[k]
+        out[i] = s * inv_diag[i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= low[k, i] * out[k]
+        out[i] = s * inv_diag[i]
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _tri_inverse(
+    low: FloatArray, inv_diag: FloatArray, work: FloatArray
+) -> None:  # pragma: no cover
+    """``work = L^-1`` (lower triangular; its upper triangle is not written)."""
+    n = low.shape[0]
+    for j in range(n):
+        work[j, j] = inv_diag[j]
+        for i in range(j + 1, n):
+            s = 0.0
+            for k in range(j, i):
+                s -= low[i, k] * work[k, j]
+            work[i, j] = s * inv_diag[i]
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _cho_inverse(
+    low: FloatArray, inv_diag: FloatArray, out: FloatArray, work: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """``out = (L L')^-1`` (symmetric), via the inverse of the triangular factor."""
+    n = low.shape[0]
+    _tri_inverse(low, inv_diag, work)
+    # out = L^-T L^-1
+    for i in range(n):
+        for j in range(i + 1):
+            s = 0.0
+            for k in range(i, n):
+                s += work[k, i] * work[k, j]
+            out[i, j] = s
+            out[j, i] = s
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
+def _logsumexp(z: FloatArray) -> float:  # pragma: no cover - compiled
+    mx = z[0]
+    for i in range(1, z.shape[0]):
+        mx = max(mx, z[i])
+    tot = 0.0
+    for i in range(z.shape[0]):
+        tot += np.exp(z[i] - mx)
+    return mx + np.log(tot)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def laplace_logits_kernel(
+    m0: FloatArray,
+    s0: FloatArray,
+    prior_index: IntArray,
+    labels: IntArray,
+    warm_from: IntArray,
+    tol: float,
+    max_iter: int,
+    want_cov: bool,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IntArray]:
+    """Batched logit-space Laplace solves.
+
+    Parameters
+    ----------
+    m0 : (P, F) logit prior means; s0 : (P, F, F) logit prior covariances (SPD).
+    prior_index : (B,) index into the P priors of each problem; labels : (B,) in 0..F-1.
+    warm_from : (B,) index of an earlier problem (< b) whose mode displacement ``z* - m0``
+    starts problem b (similar priors converge in fewer steps), or -1 to start at ``m0``.
+    tol : step tolerance (relative to 1 + |z|_inf); max_iter : Newton iteration cap;
+    want_cov : fill ``sz`` (else it is left uninitialised: the EFE needs only its trace
+    and log-determinant).
+
+    Returns
+    -------
+    z : (B, F) modes; sz : (B, F, F) Laplace covariances; p0 : (P, F, F) prior precisions;
+    log_evidence : (B,); kl : (B,) KL(N(z, sz) || N(m0, s0)); quad : (B,)
+    (z - m0)' S0^-1 (z - m0); status : (B,) Newton iterations used, -1 when S0 is not
+    positive definite, -2 when Newton did not converge.
+    """
+    n_prior, n = m0.shape
+    n_prob = labels.shape[0]
+    p0 = np.empty((n_prior, n, n))
+    logdet0 = np.empty(n_prior)
+    prior_ok = np.ones(n_prior, dtype=np.bool_)
+    low = np.empty((n, n))
+    work = np.empty((n, n))
+    dinv = np.empty(n)
+    for q in range(n_prior):
+        if not _cholesky(s0[q], low, dinv):
+            prior_ok[q] = False
+            for i in range(n):
+                for j in range(n):
+                    p0[q, i, j] = 1.0 if i == j else 0.0
+            logdet0[q] = 0.0
+            continue
+        ld = 0.0
+        for i in range(n):
+            ld += np.log(low[i, i])
+        logdet0[q] = 2.0 * ld
+        _cho_inverse(low, dinv, p0[q], work)
+
+    z_out = np.empty((n_prob, n))
+    sz_out = np.empty((n_prob if want_cov else 0, n, n))
+    log_ev = np.empty(n_prob)
+    kl = np.empty(n_prob)
+    quad_out = np.empty(n_prob)
+    status = np.zeros(n_prob, dtype=np.int64)
+
+    z = np.empty(n)
+    zn = np.empty(n)
+    r = np.empty(n)
+    p = np.empty(n)
+    grad = np.empty(n)
+    delta = np.empty(n)
+    hess = np.empty((n, n))
+    pr = np.empty(n)
+    u = np.empty(n)
+
+    for b in range(n_prob):
+        q = prior_index[b]
+        f = labels[b]
+        pq = p0[q]
+        mq = m0[q]
+        if not prior_ok[q]:
+            status[b] = -1
+            for i in range(n):
+                z_out[b, i] = mq[i]
+            log_ev[b] = np.nan
+            kl[b] = np.nan
+            quad_out[b] = np.nan
+            continue
+        # State: z, r = z - m0, pr = S0^-1 r, quad = r' S0^-1 r. Along a Newton direction
+        # delta (with u = S0^-1 delta) the objective is evaluated in O(F):
+        # quad(t) = quad + 2 t delta'pr + t^2 delta'u.
+        src = warm_from[b]
+        if src >= 0 and src < b and status[src] > 0:
+            msrc = m0[prior_index[src]]
+            for i in range(n):
+                r[i] = z_out[src, i] - msrc[i]
+        else:
+            for i in range(n):
+                r[i] = 0.0
+        quad = 0.0
+        for i in range(n):
+            z[i] = mq[i] + r[i]
+            s = 0.0
+            for k in range(n):
+                s += pq[i, k] * r[k]
+            pr[i] = s
+            quad += r[i] * s
+        lse = _logsumexp(z)
+        g0 = 0.5 * quad - z[f] + lse
+        if quad > 0.0:  # keep the warm start only if it beats the cold start z = m0
+            lse_cold = _logsumexp(mq)
+            g_cold = lse_cold - mq[f]
+            if g_cold <= g0:
+                for i in range(n):
+                    z[i] = mq[i]
+                    r[i] = 0.0
+                    pr[i] = 0.0
+                quad = 0.0
+                lse = lse_cold
+                g0 = g_cold
+        converged = False
+        it = 0
+        while it < max_iter:
+            it += 1
+            for i in range(n):
+                p[i] = np.exp(z[i] - lse)
+            for i in range(n):
+                grad[i] = pr[i] + p[i]
+            grad[f] -= 1.0
+            # Hessian S0^-1 + diag(p) - p p'
+            for i in range(n):
+                for j in range(i + 1):
+                    hess[i, j] = pq[i, j] - p[i] * p[j]
+                hess[i, i] += p[i]
+            if not _cholesky(hess, low, dinv):  # cannot happen for SPD S0; guard anyway
+                break
+            _cho_solve(low, dinv, grad, delta)
+            dec = 0.0
+            step_max = 0.0
+            for i in range(n):
+                delta[i] = -delta[i]
+                dec -= grad[i] * delta[i]
+                step_max = max(step_max, abs(delta[i]))
+            d_pr = 0.0
+            d_u = 0.0
+            for i in range(n):
+                s = 0.0
+                for k in range(n):
+                    s += pq[i, k] * delta[k]
+                u[i] = s
+                d_pr += delta[i] * pr[i]
+                d_u += delta[i] * s
+            t = 1.0
+            gn = g0
+            lse_n = lse
+            for _ in range(_MAX_BACKTRACK):
+                for i in range(n):
+                    zn[i] = z[i] + t * delta[i]
+                lse_n = _logsumexp(zn)
+                gn = 0.5 * (quad + 2.0 * t * d_pr + t * t * d_u) - zn[f] + lse_n
+                # Accept on Armijo, or when the decrement is at rounding level.
+                if gn <= g0 - _ARMIJO * t * dec or dec < 1e-14:
+                    break
+                t *= 0.5
+            z_max = 0.0
+            for i in range(n):
+                z[i] = zn[i]
+                r[i] += t * delta[i]
+                pr[i] += t * u[i]
+                z_max = max(z_max, abs(z[i]))
+            quad = quad + 2.0 * t * d_pr + t * t * d_u
+            lse = lse_n
+            g0 = gn
+            # Newton converges quadratically here: after a full step of size s the error is
+            # O(s^2), so a full step below tol^(1/2) leaves an error of order tol.
+            if t == 1.0 and step_max <= tol * (1.0 + z_max):
+                converged = True
+                break
+        status[b] = it if converged else -2
+
+        # Laplace covariance and summaries at the mode.
+        mx = z[0]
+        for i in range(1, n):
+            mx = max(mx, z[i])
+        tot = 0.0
+        for i in range(n):
+            p[i] = np.exp(z[i] - mx)
+            tot += p[i]
+        lse = mx + np.log(tot)
+        for i in range(n):
+            p[i] /= tot
+        for i in range(n):
+            for j in range(i + 1):
+                hess[i, j] = pq[i, j] - p[i] * p[j]
+            hess[i, i] += p[i]
+        if not _cholesky(hess, low, dinv):
+            status[b] = -2
+            log_ev[b] = np.nan
+            kl[b] = np.nan
+            quad_out[b] = np.nan
+            continue
+        ldz = 0.0
+        for i in range(n):
+            ldz += np.log(dinv[i])
+        ldz *= 2.0
+        # tr(S0^-1 Sz) = F - tr(W Sz), W = diag(p) - p p', from Li = L^-1 (Sz = Li' Li):
+        # tr(W Sz) = sum_i p_i Sz_ii - |Li p|^2.
+        _tri_inverse(low, dinv, work)
+        wtrace = 0.0
+        for i in range(n):
+            s = 0.0
+            for k in range(i, n):
+                s += work[k, i] * work[k, i]
+            wtrace += p[i] * s
+        for k in range(n):
+            s = 0.0
+            for i in range(k + 1):
+                s += work[k, i] * p[i]
+            wtrace -= s * s
+        trace = n - wtrace
+        if want_cov:
+            szb = sz_out[b]
+            for i in range(n):
+                for j in range(i + 1):
+                    s = 0.0
+                    for k in range(i, n):
+                        s += work[k, i] * work[k, j]
+                    szb[i, j] = s
+                    szb[j, i] = s
+        for i in range(n):
+            z_out[b, i] = z[i]
+        quad_out[b] = quad
+        log_ev[b] = (z[f] - lse) - 0.5 * quad + 0.5 * (ldz - logdet0[q])
+        kl[b] = 0.5 * (trace + quad - n + logdet0[q] - ldz)
+    return z_out, sz_out, p0, log_ev, kl, quad_out, status
