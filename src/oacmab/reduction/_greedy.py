@@ -16,8 +16,8 @@ import numpy as np
 from .._validate import FloatArray, IntArray, check_int
 from ..mixture import GaussianMixture, symmetrize
 
-#: ``cost(weights, means, covs, i, js) -> (len(js),)`` costs of merging mixand i with each j.
-PairCost = Callable[[FloatArray, FloatArray, FloatArray, int, IntArray], FloatArray]
+#: ``cost(weights, means, covs, i, j) -> (n,)``: costs of merging mixands ``i[n]`` and ``j[n]``.
+PairCost = Callable[[FloatArray, FloatArray, FloatArray, IntArray, IntArray], FloatArray]
 
 
 def merge_moments(
@@ -64,10 +64,9 @@ def greedy_reduce(
     p = np.array(mixture.covs)
     active = np.ones(n, dtype=bool)
     cost = np.full((n, n), np.inf)
-    for i in range(n - 1):
-        js = np.arange(i + 1, n)
-        cost[i, js] = pair_cost(w, m, p, i, js)
-        cost[js, i] = cost[i, js]
+    rows, cols = np.triu_indices(n, k=1)
+    cost[rows, cols] = pair_cost(w, m, p, rows, cols)
+    cost[cols, rows] = cost[rows, cols]
     for _ in range(n - max_components):
         flat = int(np.argmin(cost))
         i, j = divmod(flat, n)
@@ -82,7 +81,7 @@ def greedy_reduce(
         others = np.flatnonzero(active)
         others = others[others != i]
         if others.size:
-            row = pair_cost(w, m, p, i, others)
+            row = pair_cost(w, m, p, np.full(others.size, i), others)
             cost[i, others] = row
             cost[others, i] = row
     keep = np.flatnonzero(active)

@@ -22,10 +22,10 @@ class _RunnallsCost:
         self.logdet = _logdet(covs)
 
     def __call__(
-        self, w: FloatArray, m: FloatArray, p: FloatArray, i: int, js: IntArray
+        self, w: FloatArray, m: FloatArray, p: FloatArray, i: IntArray, j: IntArray
     ) -> FloatArray:
-        w_ij, _, p_ij = merge_moments(w[i], m[i], p[i], w[js], m[js], p[js])
-        return 0.5 * (w_ij * _logdet(p_ij) - w[i] * self.logdet[i] - w[js] * self.logdet[js])
+        w_ij, _, p_ij = merge_moments(w[i], m[i], p[i], w[j], m[j], p[j])
+        return 0.5 * (w_ij * _logdet(p_ij) - w[i] * self.logdet[i] - w[j] * self.logdet[j])
 
     def refresh(self, p: FloatArray, i: int) -> None:
         self.logdet[i] = _logdet(p[i])
@@ -41,12 +41,10 @@ def runnalls_cost(mixture: GaussianMixture) -> FloatArray:
     mix = check_mixture(mixture)
     n = mix.n_components
     w, m, p = np.asarray(mix.weights), np.asarray(mix.means), np.asarray(mix.covs)
-    fn = _RunnallsCost(p)
+    rows, cols = np.triu_indices(n, k=1)
     out = np.zeros((n, n))
-    for i in range(n - 1):
-        js = np.arange(i + 1, n)
-        out[i, js] = fn(w, m, p, i, js)
-        out[js, i] = out[i, js]
+    out[rows, cols] = _RunnallsCost(p)(w, m, p, rows, cols)
+    out[cols, rows] = out[rows, cols]
     return out
 
 

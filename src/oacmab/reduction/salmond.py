@@ -40,8 +40,8 @@ def salmond_reduce(mixture: GaussianMixture, max_components: int) -> GaussianMix
         return mix
     chol = np.linalg.cholesky(mix.cov())
 
-    def cost(w: FloatArray, m: FloatArray, p: FloatArray, i: int, js: IntArray) -> FloatArray:
-        diff = np.linalg.solve(chol, (m[js] - m[i]).T).T
-        return np.asarray((w[i] * w[js] / (w[i] + w[js])) * np.einsum("jd,jd->j", diff, diff))
+    def cost(w: FloatArray, m: FloatArray, p: FloatArray, i: IntArray, j: IntArray) -> FloatArray:
+        diff = np.linalg.solve(chol, (m[j] - m[i]).T).T
+        return np.asarray((w[i] * w[j] / (w[i] + w[j])) * np.einsum("nd,nd->n", diff, diff))
 
     return greedy_reduce(mix, n_max, cost)

@@ -1,0 +1,25 @@
+"""Simulation of the lander scenario: true sites, the scientists' channel, one run."""
+
+from .channel import ChannelNoise, Report, downlink_steps, make_reports
+from .scenario import Scenario, sample_scenario
+from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate
+from .specs import AgentSpec, BeliefParams, ChannelSpec, PolicyParams, ScenarioSpec
+
+__all__ = [
+    "REPORT_COLUMNS",
+    "STEP_COLUMNS",
+    "AgentSpec",
+    "BeliefParams",
+    "ChannelNoise",
+    "ChannelSpec",
+    "PolicyParams",
+    "Report",
+    "Scenario",
+    "ScenarioSpec",
+    "SimResult",
+    "agent_seed",
+    "downlink_steps",
+    "make_reports",
+    "sample_scenario",
+    "simulate",
+]

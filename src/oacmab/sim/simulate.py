@@ -1,0 +1,151 @@
+"""One Monte Carlo run: every agent faces the same sites and the same outcome stream."""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .._validate import FloatArray, check_int
+from .channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
+from .scenario import Scenario, sample_scenario
+from .specs import AgentSpec, ChannelSpec, ScenarioSpec
+
+STEP_COLUMNS = ["agent", "t", "arm", "label", "reward", "regret", "decision_seconds"]
+REPORT_COLUMNS = ["agent", "site", "step_ref", "step_arrive", "label", "correct", "gamma1"]
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Tables of one run.
+
+    steps : one row per (agent, t): agent, t (1..T), arm, label, reward (0/1), regret
+        (cumulative pseudo-regret, eq. 2), decision_seconds.
+    reports : one row per report delivered to an agent that fuses reports: agent, site,
+        step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA).
+    psi : (K,) true :math:`\\psi_k`.
+    scenario : the sites of the run.
+    """
+
+    steps: pd.DataFrame
+    reports: pd.DataFrame
+    psi: FloatArray
+    scenario: Scenario
+
+
+def _child(seed: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
+    """A child seed that depends only on ``seed`` and ``key`` (not on spawn history)."""
+    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, *key))
+
+
+def agent_seed(seed: np.random.SeedSequence, name: str) -> np.random.SeedSequence:
+    """The policy seed of agent ``name``: stable, so adding agents changes no other agent."""
+    return _child(seed, 3, zlib.crc32(name.encode()))
+
+
+def simulate(
+    scenario: ScenarioSpec | Scenario,
+    channel: ChannelSpec,
+    agents: Sequence[AgentSpec],
+    horizon: int,
+    seed: np.random.SeedSequence,
+) -> SimResult:
+    """Run every agent for ``horizon`` steps against one draw of the sites.
+
+    Common random numbers: the sites (from ``scenario``, a spec or a fixed Scenario), the
+    outcome uniforms of each step and the report noise are drawn once from ``seed``; agent i's
+    policy randomness comes from :func:`agent_seed`. The result depends only on the arguments.
+    """
+    horizon = check_int(horizon, "horizon", minimum=1)
+    if not isinstance(seed, np.random.SeedSequence):
+        raise TypeError(f"seed must be a numpy.random.SeedSequence, got {type(seed).__name__}")
+    names = [a.name for a in agents]
+    if len(set(names)) != len(names):
+        raise ValueError(f"agents must have distinct names, got {names}")
+    if isinstance(scenario, ScenarioSpec):
+        sites = sample_scenario(np.random.default_rng(_child(seed, 0)), scenario)
+    else:
+        sites = scenario
+    u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
+    noise = ChannelNoise.draw(
+        np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites, channel.reports_per_visit
+    )
+    probs = sites.label_probs
+    psi = sites.psi
+    psi_star = float(psi.max())
+    downlinks = set(downlink_steps(channel, horizon))
+
+    step_frames = []
+    report_rows: list[tuple[str, int, int, int, int, bool, float]] = []
+    for spec in agents:
+        agent = spec.make_agent(
+            sites.contexts, sites.n_labels, sites.preferred_label, channel.fp_rate, psi
+        )
+        rng = np.random.default_rng(agent_seed(seed, spec.name))
+        arms = np.empty(horizon, dtype=np.int64)
+        labels = np.empty(horizon, dtype=np.int64)
+        seconds = np.empty(horizon)
+        visits: dict[int, int] = {}
+        pending: dict[int, list[Report]] = {}
+        for t in range(1, horizon + 1):
+            tic = time.perf_counter()
+            site = agent.select(rng)
+            seconds[t - 1] = time.perf_counter() - tic
+            label = draw_label(probs[site], u_outcome[t])
+            agent.observe(site, label)
+            arms[t - 1], labels[t - 1] = site, label
+            visits[t] = site
+            if t in downlinks:
+                for rep in make_reports(channel, sites, noise, visits, t):
+                    pending.setdefault(rep.step_arrive, []).append(rep)
+            for rep in pending.pop(t, []):
+                if spec.fusion == "none":
+                    continue
+                gamma1 = agent.report(rep.site, rep.label)
+                report_rows.append(
+                    (
+                        spec.name,
+                        rep.site,
+                        rep.step_ref,
+                        rep.step_arrive,
+                        rep.label,
+                        rep.correct,
+                        np.nan if gamma1 is None else gamma1,
+                    )
+                )
+        reward = (labels == sites.preferred_label).astype(np.int64)
+        regret = np.cumsum(psi_star - psi[arms])
+        step_frames.append(
+            pd.DataFrame(
+                {
+                    "agent": spec.name,
+                    "t": np.arange(1, horizon + 1, dtype=np.int64),
+                    "arm": arms,
+                    "label": labels,
+                    "reward": reward,
+                    "regret": regret,
+                    "decision_seconds": seconds,
+                }
+            )
+        )
+    steps = (
+        pd.concat(step_frames, ignore_index=True)
+        if step_frames
+        else pd.DataFrame({c: [] for c in STEP_COLUMNS})
+    )
+    reports = pd.DataFrame.from_records(report_rows, columns=REPORT_COLUMNS)
+    reports = reports.astype(
+        {
+            "site": "int64",
+            "step_ref": "int64",
+            "step_arrive": "int64",
+            "label": "int64",
+            "correct": "bool",
+            "gamma1": "float64",
+        }
+    )
+    return SimResult(steps=steps, reports=reports, psi=psi, scenario=sites)

@@ -1,0 +1,126 @@
+"""The online agent: the loop a mission embeds, and its save/load round trip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from oacmab import GaussianMixture, naive_update, psda_update
+from oacmab.agent import Agent
+from oacmab.policy import (
+    UCB1,
+    ActiveInference,
+    EpsilonGreedy,
+    SoftmaxExploration,
+    ThompsonSampling,
+)
+from oacmab.sim import ScenarioSpec, sample_scenario
+from oacmab.sim.channel import draw_label
+
+
+def _drive(agent: Agent, rng: np.random.Generator, probs: np.ndarray, steps: int) -> list[int]:
+    sites = []
+    for t in range(steps):
+        site = agent.select(rng)
+        agent.observe(site, draw_label(probs[site], rng.random()))
+        if t % 3 == 2:
+            agent.report(int(rng.integers(agent.n_sites)), int(rng.integers(agent.n_labels)))
+        sites.append(site)
+    return sites
+
+
+@pytest.mark.parametrize(
+    "policy",
+    [
+        ActiveInference(),
+        ActiveInference(selection="sample", gamma=30.0),
+        ThompsonSampling(),
+        UCB1(0.8),
+        EpsilonGreedy(0.25),
+        SoftmaxExploration(0.1),
+    ],
+)
+def test_save_load_round_trip_gives_identical_decisions(policy, tmp_path: Path) -> None:
+    sc = sample_scenario(np.random.default_rng(1), ScenarioSpec(4, 2, 3))
+    agent = Agent(sc.contexts, 3, 0, policy, fusion="psda", fp_rate=0.3, max_components=4)
+    _drive(agent, np.random.default_rng(2), sc.label_probs, 25)
+    assert max(b.n_components for b in agent.beliefs) > 1
+    path = agent.save(tmp_path / "agent.npz")
+    loaded = Agent.load(path)
+    for a, b in zip(agent.beliefs, loaded.beliefs, strict=True):
+        assert a == b  # bit for bit
+    np.testing.assert_array_equal(agent.counts, loaded.counts)
+    # the same random stream from here on gives the same decisions and beliefs
+    s1 = _drive(agent, np.random.default_rng(3), sc.label_probs, 20)
+    s2 = _drive(loaded, np.random.default_rng(3), sc.label_probs, 20)
+    assert s1 == s2
+    for a, b in zip(agent.beliefs, loaded.beliefs, strict=True):
+        assert a == b
+
+
+def test_observe_and_report_use_the_core_updates() -> None:
+    contexts = np.array([[1.0, 0.0], [1.0, 1.0]])
+    agent = Agent(contexts, 3, 1, ThompsonSampling(), fusion="psda", fp_rate=0.25)
+    prior = agent.beliefs[1]
+    agent.observe(1, 2)
+    np.testing.assert_array_equal(agent.beliefs[1].means, naive_update(prior, contexts[1], 2).means)
+    before = agent.beliefs[0]
+    gamma1 = agent.report(0, 1)
+    expected, gamma = psda_update(before, contexts[0], 1, 0.25)
+    assert gamma1 == pytest.approx(gamma[1])
+    np.testing.assert_array_equal(agent.beliefs[0].weights, expected.weights)
+    # counts: one own reading at site 1, gamma1 of a report (of f_p) at site 0
+    np.testing.assert_allclose(agent.counts, [gamma[1], 1.0])
+    np.testing.assert_allclose(agent.successes, [gamma[1], 0.0])
+
+
+def test_reduction_threshold_is_respected() -> None:
+    rng = np.random.default_rng(0)
+    agent = Agent(
+        np.ones((2, 2)), 3, 0, ThompsonSampling(), fusion="psda", fp_rate=0.5, max_components=5
+    )
+    for _ in range(30):
+        agent.report(0, int(rng.integers(3)))
+    assert agent.beliefs[0].n_components == 5
+    assert agent.beliefs[1].n_components == 1
+
+
+def test_fusion_none_ignores_reports() -> None:
+    agent = Agent(np.ones((2, 2)), 3, 0, UCB1(), fusion="none")
+    prior = agent.beliefs
+    assert agent.report(0, 1) is None
+    assert agent.beliefs is prior and agent.counts.sum() == 0
+
+
+def test_aif_prefers_an_unexplored_informative_site_over_a_known_bad_one() -> None:
+    """AIF ordering (pymdp-style): a site known to rarely show f_p has a higher EFE than an
+    uncertain site."""
+    contexts = np.ones((2, 1))
+    bad = GaussianMixture.from_gaussian(np.array([-3.0, 3.0]), 0.01 * np.eye(2))
+    unknown = GaussianMixture.from_gaussian(np.zeros(2), 4.0 * np.eye(2))
+    agent = Agent(contexts, 2, 0, ActiveInference(), prior=[bad, unknown])
+    assert agent.select(np.random.default_rng(0)) == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(fusion="bogus"), "fusion"),
+        (dict(fp_rate=1.5), "fp_rate"),
+        (dict(reduction="kmeans"), "reduction"),
+        (dict(max_components=0), "max_components"),
+    ],
+)
+def test_agent_rejects_bad_options(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Agent(np.ones((2, 2)), 3, 0, UCB1(), **kwargs)
+
+
+def test_agent_rejects_bad_site_and_label() -> None:
+    agent = Agent(np.ones((2, 2)), 3, 0, UCB1())
+    with pytest.raises(ValueError, match="site"):
+        agent.observe(2, 0)
+    with pytest.raises(ValueError, match="label"):
+        agent.observe(0, 3)
