@@ -62,7 +62,8 @@ class GaussianMixture:
             raise ValueError(f"covs must have shape (M, d, d) = {(n, d, d)}, got {c.shape}")
         check_weights(w)
         check_spd(c, "covs")
-        self._set(w / w.sum(), m, symmetrize(c))
+        # copies: the caller's arrays stay writable and cannot alias the frozen mixture
+        self._set(w / w.sum(), np.array(m, dtype=np.float64, order="C"), symmetrize(c))
 
     def _set(self, w: FloatArray, m: FloatArray, c: FloatArray) -> None:
         object.__setattr__(self, "weights", _readonly(w))

@@ -30,8 +30,11 @@ def merge_moments(
     Shapes: w (...), m (..., d), P (..., d, d).
     """
     w = w_i + w_j
-    a = np.asarray(w_i / w)[..., None]
-    b = np.asarray(w_j / w)[..., None]
+    # Two zero-weight mixands merge into a zero-weight copy of mixand i (no 0/0).
+    pos = np.asarray(w) > 0
+    w_safe = np.where(pos, w, 1.0)
+    a = np.where(pos, w_i / w_safe, 1.0)[..., None]
+    b = np.where(pos, w_j / w_safe, 0.0)[..., None]
     m = a * m_i + b * m_j
     diff = m_i - m_j
     p = (a[..., None] * p_i + b[..., None] * p_j) + (a * b)[..., None] * (
@@ -56,6 +59,7 @@ def greedy_reduce(
     the surviving mixands keep their order. ``on_merge(covs, i)`` is called after mixand ``i``
     has been overwritten by a merge (for cost caches such as log-determinants).
     """
+    mixture = mixture.prune()  # zero-weight mixands carry nothing: drop them first
     n = mixture.n_components
     if n <= max_components:
         return mixture

@@ -21,7 +21,8 @@ def salmond_cost(mixture: GaussianMixture) -> FloatArray:
     white = np.linalg.solve(chol, np.asarray(mix.means).T).T  # (M, d): L^-1 m
     diff = white[:, None, :] - white[None, :, :]
     maha = np.einsum("ijd,ijd->ij", diff, diff)
-    ww = np.outer(w, w) / (w[:, None] + w[None, :])
+    wsum = w[:, None] + w[None, :]
+    ww = np.outer(w, w) / np.where(wsum > 0, wsum, 1.0)
     out = ww * maha
     out[np.arange(n), np.arange(n)] = 0.0
     return np.asarray(out)

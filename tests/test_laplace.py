@@ -1,0 +1,154 @@
+"""Laplace update: against the theta-space reference, the exact (QMC) posterior, edge cases."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from helpers import random_context, random_spd
+from oacmab import laplace_update
+from oacmab.reference import exact_posterior_moments_qmc, laplace_theta
+
+TOL = 1e-8
+
+
+@pytest.mark.parametrize(("n_context", "n_labels"), list(itertools.product([1, 3, 5], [2, 4, 12])))
+@pytest.mark.parametrize("kind", ["binary", "real"])
+def test_matches_theta_space_reference(n_context: int, n_labels: int, kind: str) -> None:
+    rng = np.random.default_rng(1000 * n_context + 10 * n_labels + (kind == "real"))
+    d = n_context * n_labels
+    for _ in range(3):
+        mean = 0.5 + rng.normal(size=d)
+        cov = random_spd(rng, d, scale=float(np.exp(rng.uniform(np.log(0.05), np.log(3.0)))))
+        x = random_context(rng, n_context, kind)
+        label = int(rng.integers(n_labels))
+        post_mean, post_cov, log_c = laplace_update(mean, cov, x, label)
+        ref_mean, ref_cov, ref_log_c = laplace_theta(mean, cov, x, label)
+        assert post_mean.shape == (d,)
+        assert post_cov.shape == (d, d)
+        np.testing.assert_allclose(post_mean, ref_mean, rtol=TOL, atol=TOL)
+        np.testing.assert_allclose(post_cov, ref_cov, rtol=TOL, atol=TOL)
+        np.testing.assert_allclose(log_c, ref_log_c, rtol=TOL, atol=TOL)
+        np.testing.assert_array_equal(post_cov, post_cov.T)
+        np.linalg.cholesky(post_cov)
+
+
+def test_zero_context_returns_prior_and_uniform_evidence() -> None:
+    rng = np.random.default_rng(1)
+    for n_context, n_labels in [(1, 2), (3, 4), (2, 12)]:
+        d = n_context * n_labels
+        mean = rng.normal(size=d)
+        cov = random_spd(rng, d)
+        for label in range(n_labels):
+            post_mean, post_cov, log_c = laplace_update(mean, cov, np.zeros(n_context), label)
+            np.testing.assert_allclose(post_mean, mean, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(post_cov, cov, rtol=1e-14, atol=1e-14)
+            np.testing.assert_allclose(np.exp(log_c), 1.0 / n_labels, rtol=1e-14)
+
+
+def test_evidences_over_labels_are_a_sensible_distribution() -> None:
+    # Laplace evidences need not sum to 1, but for a tight prior they approach the prior
+    # predictive softmax(m0), which does.
+    rng = np.random.default_rng(2)
+    n_context, n_labels = 3, 4
+    d = n_context * n_labels
+    mean = 0.5 + rng.normal(size=d)
+    cov = random_spd(rng, d, 1e-4)
+    x = random_context(rng, n_context)
+    evidences = np.exp([laplace_update(mean, cov, x, f)[2] for f in range(n_labels)])
+    logits = mean.reshape(n_context, n_labels).T @ x
+    softmax = np.exp(logits - logits.max())
+    softmax /= softmax.sum()
+    np.testing.assert_allclose(evidences, softmax, rtol=2e-3)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_broadcasting_equals_per_item_calls(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n_context, n_labels = 2, 3
+    d = n_context * n_labels
+    means = 0.5 + rng.normal(size=(3, 4, d))
+    covs = np.array([[random_spd(rng, d, 0.5) for _ in range(4)] for _ in range(3)])
+    xs = np.array([random_context(rng, n_context) for _ in range(3)])[:, None, :]  # (3, 1, C)
+    xs[1, 0] = 0.0  # one degenerate context inside the batch
+    labels = rng.integers(0, n_labels, size=(1, 4))
+
+    post_means, post_covs, log_c = laplace_update(means, covs, xs, labels)
+    assert post_means.shape == (3, 4, d)
+    assert post_covs.shape == (3, 4, d, d)
+    assert np.shape(log_c) == (3, 4)
+    for k, u in itertools.product(range(3), range(4)):
+        one = laplace_update(means[k, u], covs[k, u], xs[k, 0], int(labels[0, u]))
+        np.testing.assert_allclose(post_means[k, u], one[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_covs[k, u], one[1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(log_c[k, u], one[2], rtol=1e-12, atol=1e-12)
+
+    # one prior, many contexts, a scalar label
+    xs_flat = xs[:, 0, :]
+    post_means, post_covs, log_c = laplace_update(means[0, 0], covs[0, 0], xs_flat, 1)
+    assert post_means.shape == (3, d)
+    for k in range(3):
+        one = laplace_update(means[0, 0], covs[0, 0], xs_flat[k], 1)
+        np.testing.assert_allclose(post_means[k], one[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_covs[k], one[1], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(log_c[k], one[2], rtol=1e-12, atol=1e-12)
+
+
+def test_does_not_mutate_inputs() -> None:
+    rng = np.random.default_rng(5)
+    mean = rng.normal(size=6)
+    cov = random_spd(rng, 6)
+    x = np.array([1.0, 2.0])
+    copies = (mean.copy(), cov.copy(), x.copy())
+    laplace_update(mean, cov, x, 2)
+    for before, after in zip(copies, (mean, cov, x), strict=True):
+        np.testing.assert_array_equal(before, after)
+
+
+# Prior scales (multiplying a fixed random SPD shape) from loose to tight. In units of the prior
+# (errors whitened by the prior's Cholesky factor) the Laplace error vanishes as the prior
+# tightens, because the log-likelihood becomes quadratic over the prior's support.
+SCALES = (4.0, 1.0, 1 / 4, 1 / 16, 1 / 64)
+
+
+def _whitened_errors(seed: int) -> np.ndarray:
+    """Per scale: |mean err| + |cov err| (whitened) + |log-evidence err|, vs QMC (2^15 pts)."""
+    rng = np.random.default_rng(seed)
+    n_context, n_labels = 2, 3
+    d = n_context * n_labels
+    mean = 0.5 + rng.normal(size=d)
+    shape = random_spd(rng, d, 1.0)
+    x = random_context(rng, n_context, "binary" if seed % 2 else "real")
+    x *= max(1.0, 1.0 / np.linalg.norm(x))  # a context that actually informs (|x| >= 1)
+    label = int(rng.integers(n_labels))
+    errors = []
+    for scale in SCALES:
+        cov = scale * shape
+        lap_mean, lap_cov, lap_log_c = laplace_update(mean, cov, x, label)
+        qmc_mean, qmc_cov, qmc_log_c = exact_posterior_moments_qmc(
+            mean, cov, x, label, 2**15, seed=seed
+        )
+        white = np.linalg.inv(np.linalg.cholesky(cov))
+        errors.append(
+            np.linalg.norm(white @ (lap_mean - qmc_mean))
+            + np.linalg.norm(white @ (lap_cov - qmc_cov) @ white.T)
+            + abs(lap_log_c - qmc_log_c)
+        )
+    return np.array(errors)
+
+
+def test_approaches_exact_posterior_as_prior_tightens() -> None:
+    errors = np.array([_whitened_errors(seed) for seed in range(8)])  # (problems, scales)
+    mean_error = errors.mean(axis=0)
+    print(
+        "\nLaplace vs QMC, whitened error by prior scale",
+        dict(zip(SCALES, mean_error, strict=True)),
+    )
+    assert np.all(np.diff(mean_error) < 0), mean_error
+    assert mean_error[-1] < 0.1 * mean_error[0]
+    assert mean_error[-1] < 0.01
+    assert np.all(errors[:, -1] < 0.05)
+    # loose priors are genuinely non-Gaussian posteriors: the check above is not vacuous
+    assert mean_error[0] > 0.1
