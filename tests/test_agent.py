@@ -124,3 +124,34 @@ def test_agent_rejects_bad_site_and_label() -> None:
         agent.observe(2, 0)
     with pytest.raises(ValueError, match="label"):
         agent.observe(0, 3)
+
+
+def test_thompson_psi_draws_follow_the_belief() -> None:
+    """The logit-space draw of psi has the distribution of softmax(Theta^T x)[f_p] under a
+    theta drawn from the mixture (compared by Monte Carlo in theta space)."""
+    from scipy.special import softmax
+    from scipy.stats import ks_2samp
+
+    from oacmab.policy import DecisionView, preference_vector
+
+    rng = np.random.default_rng(4)
+    n_ctx, n_labels = 2, 3
+    d = n_ctx * n_labels
+    mix = GaussianMixture(
+        [0.3, 0.7], rng.normal(size=(2, d)), np.array([0.5 * np.eye(d), 2.0 * np.eye(d)])
+    )
+    x = np.array([1.0, 2.0])
+    view = DecisionView(
+        beliefs=(mix,),
+        contexts=x[None, :],
+        preference=preference_vector(n_labels, 1),
+        preferred_label=1,
+        counts=np.zeros(1),
+        successes=np.zeros(1),
+        t=1,
+    )
+    ts = ThompsonSampling()
+    draws = np.array([ts.sample_psi(rng, view)[0] for _ in range(4000)])
+    thetas = mix.sample(rng, 4000)
+    direct = np.array([softmax(th.reshape(n_ctx, n_labels).T @ x)[1] for th in thetas])
+    assert ks_2samp(draws, direct).pvalue > 1e-3

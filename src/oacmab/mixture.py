@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.special import logsumexp
 
+from ._numeric import logsumexp
 from ._validate import FloatArray, as_float_array, check_int, check_spd, check_weights
 
 _LOG_2PI = float(np.log(2.0 * np.pi))

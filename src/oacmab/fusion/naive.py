@@ -5,8 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.special import logsumexp
 
+from .._numeric import logsumexp
 from ..mixture import GaussianMixture
 from ._common import mixand_posteriors, validated
 

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from typing import Any, Literal, overload
 
 import numpy as np
-from scipy.special import logsumexp
 
+from .._numeric import logsumexp
 from .._validate import (
     FloatArray,
     as_float_array,

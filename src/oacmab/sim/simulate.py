@@ -5,12 +5,13 @@ from __future__ import annotations
 import time
 import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from .._validate import FloatArray, check_int
+from ..mixture import GaussianMixture
 from .channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
 from .scenario import Scenario, sample_scenario
 from .specs import AgentSpec, ChannelSpec, ScenarioSpec
@@ -29,12 +30,15 @@ class SimResult:
         step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA).
     psi : (K,) true :math:`\\psi_k`.
     scenario : the sites of the run.
+    beliefs : {agent: {t: the K site beliefs after step t}} for the steps asked for in
+        ``record_beliefs`` (empty otherwise).
     """
 
     steps: pd.DataFrame
     reports: pd.DataFrame
     psi: FloatArray
     scenario: Scenario
+    beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = field(default_factory=dict)
 
 
 def _child(seed: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
@@ -53,12 +57,15 @@ def simulate(
     agents: Sequence[AgentSpec],
     horizon: int,
     seed: np.random.SeedSequence,
+    record_beliefs: Sequence[int] = (),
 ) -> SimResult:
     """Run every agent for ``horizon`` steps against one draw of the sites.
 
     Common random numbers: the sites (from ``scenario``, a spec or a fixed Scenario), the
     outcome uniforms of each step and the report noise are drawn once from ``seed``; agent i's
     policy randomness comes from :func:`agent_seed`. The result depends only on the arguments.
+    ``record_beliefs``: steps after which every agent's beliefs are kept (after that step's
+    reading and any reports fused at its end; 0 means the prior).
     """
     horizon = check_int(horizon, "horizon", minimum=1)
     if not isinstance(seed, np.random.SeedSequence):
@@ -79,6 +86,8 @@ def simulate(
     psi_star = float(psi.max())
     downlinks = set(downlink_steps(channel, horizon))
 
+    record = {check_int(t, "record_beliefs[]", minimum=0) for t in record_beliefs}
+    beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = {}
     step_frames = []
     report_rows: list[tuple[str, int, int, int, int, bool, float]] = []
     for spec in agents:
@@ -91,6 +100,9 @@ def simulate(
         seconds = np.empty(horizon)
         visits: dict[int, int] = {}
         pending: dict[int, list[Report]] = {}
+        kept = beliefs.setdefault(spec.name, {}) if record else {}
+        if 0 in record:
+            kept[0] = agent.beliefs
         for t in range(1, horizon + 1):
             tic = time.perf_counter()
             site = agent.select(rng)
@@ -117,6 +129,8 @@ def simulate(
                         np.nan if gamma1 is None else gamma1,
                     )
                 )
+            if t in record:
+                kept[t] = agent.beliefs
         reward = (labels == sites.preferred_label).astype(np.int64)
         regret = np.cumsum(psi_star - psi[arms])
         step_frames.append(
@@ -148,4 +162,4 @@ def simulate(
             "gamma1": "float64",
         }
     )
-    return SimResult(steps=steps, reports=reports, psi=psi, scenario=sites)
+    return SimResult(steps=steps, reports=reports, psi=psi, scenario=sites, beliefs=beliefs)

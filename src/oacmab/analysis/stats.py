@@ -1,0 +1,133 @@
+"""Statistics of Monte Carlo results in the tidy schema of :func:`oacmab.load_results`.
+
+Every run of a scenario pits all agents against the same sites and outcome stream (common
+random numbers), so agents are compared by *paired* differences of final regret, run by run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+
+def final_regret(steps: pd.DataFrame) -> pd.DataFrame:
+    """One row per (scenario, agent, run): the cumulative regret at the last step."""
+    last = steps.sort_values("t").groupby(["scenario", "agent", "run"], sort=True).tail(1)
+    return last[["scenario", "agent", "run", "t", "regret"]].reset_index(drop=True)
+
+
+def _sem(x: pd.Series) -> float:
+    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def final_regret_table(steps: pd.DataFrame) -> pd.DataFrame:
+    """Final regret mean, standard error and n per (scenario, agent)."""
+    fin = final_regret(steps)
+    out = fin.groupby(["scenario", "agent"], sort=True).regret.agg(mean="mean", se=_sem, n="size")
+    return out.reset_index()
+
+
+def regret_curves(steps: pd.DataFrame) -> pd.DataFrame:
+    """Mean cumulative regret and its standard error per (scenario, agent, t)."""
+    out = steps.groupby(["scenario", "agent", "t"], sort=True).regret.agg(
+        mean="mean", se=_sem, n="size"
+    )
+    return out.reset_index()
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Final regret of agent ``a`` against agent ``b`` over the same runs of one scenario.
+
+    ``diff_mean``/``diff_se`` are of the paired differences a - b; ``p_value`` is the two-sided
+    Wilcoxon signed-rank test of them (NaN when every difference is 0); ``better`` is True when
+    a's mean final regret is lower.
+    """
+
+    scenario: str
+    a: str
+    b: str
+    n: int
+    mean_a: float
+    se_a: float
+    mean_b: float
+    se_b: float
+    diff_mean: float
+    diff_se: float
+    p_value: float
+
+    @property
+    def better(self) -> bool:
+        return self.mean_a < self.mean_b
+
+    @property
+    def significant(self) -> bool:
+        """a's lower regret is significant at the 5 % level (paired, two-sided)."""
+        return self.better and bool(self.p_value < 0.05)
+
+
+def compare_final(steps: pd.DataFrame, scenario: str, a: str, b: str) -> Comparison:
+    """Paired comparison of the final regrets of agents ``a`` and ``b`` in ``scenario``."""
+    fin = final_regret(steps[steps.scenario == scenario])
+    wide = fin.pivot(index="run", columns="agent", values="regret")
+    missing = [x for x in (a, b) if x not in wide.columns]
+    if missing:
+        raise KeyError(f"scenario {scenario!r} has no results for agent(s) {missing}")
+    pair = wide[[a, b]].dropna()
+    diff = pair[a] - pair[b]
+    if len(diff) > 1 and np.any(diff != 0):
+        p = float(stats.wilcoxon(pair[a], pair[b]).pvalue)
+    else:
+        p = float("nan")
+    return Comparison(
+        scenario=scenario,
+        a=a,
+        b=b,
+        n=len(pair),
+        mean_a=float(pair[a].mean()),
+        se_a=_sem(pair[a]),
+        mean_b=float(pair[b].mean()),
+        se_b=_sem(pair[b]),
+        diff_mean=float(diff.mean()),
+        diff_se=_sem(diff),
+        p_value=p,
+    )
+
+
+def bimodality_coefficient(values: np.ndarray) -> float:
+    """Sarle's bimodality coefficient (sample-size corrected); > 5/9 suggests bimodality.
+
+    ``b = (g^2 + 1) / (k + 3 (n-1)^2 / ((n-2)(n-3)))`` with g the sample skewness and k the
+    sample excess kurtosis (both bias-corrected). A uniform distribution gives 5/9.
+    """
+    x = np.asarray(values, dtype=float)
+    n = x.size
+    if n < 4 or np.ptp(x) == 0:
+        return float("nan")
+    g = stats.skew(x, bias=False)
+    k = stats.kurtosis(x, bias=False)
+    return float((g**2 + 1) / (k + 3 * (n - 1) ** 2 / ((n - 2) * (n - 3))))
+
+
+def two_means_split(values: np.ndarray) -> tuple[float, np.ndarray]:
+    """The threshold of the best 1-D two-cluster split (least within-cluster sum of squares,
+    exact over all cut points) and the boolean mask of the upper cluster."""
+    x = np.asarray(values, dtype=float)
+    order = np.sort(x)
+    n = order.size
+    if n < 2 or order[0] == order[-1]:
+        return float(order[-1]) if n else float("nan"), np.zeros(n, dtype=bool)
+    csum = np.cumsum(order)
+    csq = np.cumsum(order**2)
+    best, cut = np.inf, 1
+    for i in range(1, n):
+        left = csq[i - 1] - csum[i - 1] ** 2 / i
+        rs, rq = csum[-1] - csum[i - 1], csq[-1] - csq[i - 1]
+        right = rq - rs**2 / (n - i)
+        if left + right < best:
+            best, cut = left + right, i
+    threshold = 0.5 * (order[cut - 1] + order[cut])
+    return float(threshold), x > threshold
