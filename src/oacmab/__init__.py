@@ -7,10 +7,12 @@ reduction, and option selection by expected free energy (Wakayama & Ahmed, RA-L 
 
 from importlib.metadata import PackageNotFoundError, version
 
+from .agent import Agent
 from .fusion import naive_update, psda_update
 from .mixture import GaussianMixture
 from .policy import expected_free_energy, preference_vector
 from .reduction import runnalls_reduce, salmond_reduce
+from .storage import load_reports, load_results
 from .update import laplace_update
 
 try:
@@ -19,10 +21,13 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0+unknown"
 
 __all__ = [
+    "Agent",
     "GaussianMixture",
     "__version__",
     "expected_free_energy",
     "laplace_update",
+    "load_reports",
+    "load_results",
     "naive_update",
     "preference_vector",
     "psda_update",

@@ -113,15 +113,13 @@ def _regret_panels(
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     handles, labels = axes.flat[0].get_legend_handles_labels()
+    ncol = min(len(labels), 5) or 1
+    height = 2.5 * nrows
+    legend_frac = (0.2 * int(np.ceil(len(labels) / ncol)) + 0.1) / height
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - legend_frac))
     fig.legend(
-        handles,
-        labels,
-        loc="upper center",
-        ncol=min(len(labels), 5),
-        frameon=False,
-        bbox_to_anchor=(0.5, 1.0 + 0.06 / nrows),
+        handles, labels, loc="upper center", ncol=ncol, frameon=False, bbox_to_anchor=(0.5, 1.0)
     )
-    fig.tight_layout()
     return fig
 
 
@@ -162,13 +160,16 @@ def plot_site_transitions(
     """Fig. pulled_arm_transition: the site chosen at each step with (yellow) and without
     (gray) the reports; black triangles where reports were fused."""
     fig, ax = plt.subplots(figsize=(3.5, 2.4))
-    for agent, color, label in ((without, "0.55", "w/o $o_E$"), (with_reports, "gold", "w/ $o_E$")):
+    for agent, color, marker, label in (
+        (without, "0.55", "s", "w/o $o_E$"),
+        (with_reports, "goldenrod", "o", "w/ $o_E$"),
+    ):
         cur = steps[steps.agent == agent].sort_values("t")
-        ax.step(cur.t, cur.arm + 1, where="mid", color=color, lw=1.4, label=label)
+        ax.plot(cur.t, cur.arm + 1, color=color, lw=0.6, alpha=0.7)
+        ax.plot(cur.t, cur.arm + 1, ls="none", marker=marker, ms=2.6, color=color, label=label)
     fused = np.unique(reports[reports.agent == with_reports].step_arrive.to_numpy())
     if fused.size:
-        ymin = 0.35
-        ax.plot(fused, np.full(fused.size, ymin), "k^", ms=3.5, label="fusion of $o_E$")
+        ax.plot(fused, np.full(fused.size, 0.3), "k^", ms=3.5, label="fusion of $o_E$")
     ax.axhline(
         best_site + 1, color="tab:red", lw=0.6, ls=":", label=f"best site ($k$={best_site + 1})"
     )
@@ -177,8 +178,8 @@ def plot_site_transitions(
     ax.set_yticks(range(1, k + 1, max(1, k // 8)))
     ax.set_xlabel("iteration $t$")
     ax.set_ylabel("selected site $k$")
-    ax.legend(loc="upper right", ncol=2, frameon=True)
-    fig.tight_layout()
+    fig.legend(loc="upper center", ncol=4, frameon=False, bbox_to_anchor=(0.5, 1.0))
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.9))
     return fig
 
 

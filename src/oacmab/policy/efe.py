@@ -46,7 +46,10 @@ def preference_vector(n_labels: int, preferred: int, epsilon: float = 0.01) -> F
         raise ValueError(f"preferred must be in 0..{n - 1} (F = {n}), got {f_p}")
     eps = check_probability(epsilon, "epsilon")
     if not 0 < eps < 1.0 / n:
-        raise ValueError(f"epsilon must be in (0, 1/F) = (0, {1.0 / n:.4g}), got {eps!r}")
+        raise ValueError(
+            f"epsilon must be in (0, 1/F) = (0, {1.0 / n:.4g}) so that the preferred label is "
+            f"the most preferred, got {eps!r}"
+        )
     out = np.full(n, eps)
     out[f_p] = 1.0 - (n - 1) * eps
     return out

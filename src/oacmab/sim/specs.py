@@ -146,6 +146,33 @@ class PolicyParams:
     aif_gamma: float = 30.0
     efe_renormalize: bool = False
 
+    def __post_init__(self) -> None:
+        _require(
+            _is_real(self.epsilon) and 0 <= self.epsilon <= 1, "epsilon", self.epsilon, "in [0, 1]"
+        )
+        _require(_is_real(self.ucb_c) and self.ucb_c >= 0, "ucb_c", self.ucb_c, ">= 0")
+        _require(
+            _is_real(self.softmax_temperature) and self.softmax_temperature > 0,
+            "softmax_temperature",
+            self.softmax_temperature,
+            "> 0",
+        )
+        _require(
+            self.aif_selection in ("argmin", "sample"),
+            "aif_selection",
+            self.aif_selection,
+            "argmin or sample",
+        )
+        _require(
+            _is_real(self.aif_gamma) and self.aif_gamma > 0, "aif_gamma", self.aif_gamma, "> 0"
+        )
+        _require(
+            isinstance(self.efe_renormalize, bool),
+            "efe_renormalize",
+            self.efe_renormalize,
+            "true or false",
+        )
+
 
 @dataclass(frozen=True)
 class BeliefParams:
@@ -186,8 +213,9 @@ class BeliefParams:
                 self.assumed_fp_rate,
                 "in [0, 1] (or unset: the true fp_rate)",
             )
+        # The exact bound, epsilon < 1/F, depends on F: checked when an agent is built.
         _require(
-            _is_real(self.preference_epsilon) and 0 < self.preference_epsilon < 0.5,
+            _is_real(self.preference_epsilon) and 0 < self.preference_epsilon < 1,
             "preference_epsilon",
             self.preference_epsilon,
             "in (0, 1/F)",

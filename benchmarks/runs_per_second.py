@@ -1,0 +1,81 @@
+"""Monte Carlo throughput: runs per second of one agent, through the real sweep machinery.
+
+    python benchmarks/runs_per_second.py                 # aif/psda, K=5 C=3 F=4 T=100, 20 runs
+    python benchmarks/runs_per_second.py --runs 50 --workers 1 2 4 --executor local
+
+Each measurement is a full ``run_sweep`` into a fresh temporary directory (worker start-up,
+simulation, Parquet writes), after one untimed warm-up run in this process (numba's compile
+cache). ``--workers 1`` runs in this process; more workers are local 'spawn' processes (or a Dask
+LocalCluster with ``--executor dask``). Prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from oacmab.config import parse_config
+from oacmab.runner import execute_task, make_executor, plan_tasks, run_sweep
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20, help="runs per measurement (20)")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="(1 2)")
+    parser.add_argument("--agent", default="aif/psda", help="agent (aif/psda)")
+    parser.add_argument("--horizon", type=int, default=100, help="T (100)")
+    parser.add_argument("--fp-rate", type=float, default=0.2, help="true FP rate (0.2)")
+    parser.add_argument("--executor", choices=("local", "dask"), default="local")
+    parser.add_argument("--sites", type=int, nargs=3, default=[5, 3, 4], metavar=("K", "C", "F"))
+    args = parser.parse_args()
+
+    k, c, f = args.sites
+    config = parse_config(
+        {
+            "root_seed": 1,
+            "runs": args.runs,
+            "horizon": args.horizon,
+            "agents": [args.agent],
+            "channel": {"fp_rate": args.fp_rate},
+            "scenarios": [{"name": "bench", "n_sites": k, "n_context": c, "n_labels": f}],
+        }
+    )
+    execute_task(plan_tasks(config)[0])  # warm-up: imports and compile cache, untimed
+
+    rows = []
+    for workers in args.workers:
+        with tempfile.TemporaryDirectory() as tmp:
+            executor = make_executor(args.executor, workers=workers)
+            tic = time.perf_counter()
+            report = run_sweep(config, Path(tmp) / "out", executor, progress=False)
+            seconds = time.perf_counter() - tic
+        assert report.completed == args.runs
+        rows.append((workers, executor.name, args.runs, seconds, args.runs / seconds))
+
+    print(
+        f"'{args.agent}', K={k}, C={c}, F={f}, T={args.horizon}, FP={args.fp_rate:g}; "
+        f"{_cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
+    )
+    print()
+    print("| workers | executor | runs | seconds | runs/s |")
+    print("| ---: | --- | ---: | ---: | ---: |")
+    for workers, name, runs, seconds, rate in rows:
+        print(f"| {workers} | {name} | {runs} | {seconds:.2f} | {rate:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+"""The experiments of the paper's Sec. IV as data: sweep configs and single-run studies.
+
+Defaults are the paper's settings (runs, horizon, (K, C, F), FP rates); where the paper is
+silent the choices of ``shared/notes/math.md`` section 5 apply (see the README).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Fig. result_1's (K, C, F) cases.
+HUMAN_BENEFIT_CASES = ((5, 3, 4), (10, 3, 4), (10, 6, 8), (15, 3, 12))
+HUMAN_BENEFIT_POLICIES = ("egreedy", "ucb", "softmax", "ts", "aif")
+VARYING_FP_RATES = (0.2, 0.4, 0.6)
+POSTERIOR_STEPS = (2, 20, 50, 100)
+#: theta_5 and theta_6 of the paper (1-based) are flat indices 4 and 5: Theta[1, 0], Theta[1, 1]
+#: for F = 4.
+POSTERIOR_PARAMS = (4, 5)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment of ``oacmab reproduce``.
+
+    name : the CLI name. kind : "sweep" (a Monte Carlo sweep run by the runner) or "single"
+    (one run whose beliefs or site choices are plotted). runs, horizon : the paper's defaults.
+    figure : the paper's figure label(s). description : one line for the CLI help.
+    """
+
+    name: str
+    kind: str
+    runs: int
+    horizon: int
+    figure: str
+    description: str
+    seed_offset: int = 0
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    e.name: e
+    for e in (
+        Experiment(
+            "human-benefit",
+            "sweep",
+            100,
+            100,
+            "result_1",
+            "FP = 0: five methods with and without the scientists' reports, four (K, C, F)",
+            seed_offset=1,
+        ),
+        Experiment(
+            "site-transitions",
+            "sweep",
+            1,
+            100,
+            "pulled_arm_transition",
+            "one run at K=15, C=3, F=12: the site chosen by AIF with and without reports",
+            seed_offset=2,
+        ),
+        Experiment(
+            "varying-fp",
+            "sweep",
+            100,
+            100,
+            "varying_FP",
+            "FP in {0.2, 0.4, 0.6}: AIF and TS with no, naive and PSDA fusion, K=5, C=3, F=4",
+            seed_offset=3,
+        ),
+        Experiment(
+            "posterior-transitions",
+            "single",
+            1,
+            100,
+            "estimates_transitions",
+            "marginal posteriors of theta_5, theta_6 under AIF/PSDA at FP = 0.4 (K=2)",
+            seed_offset=4,
+        ),
+        Experiment(
+            "asymptotic",
+            "sweep",
+            1000,
+            1000,
+            "asymptotic, hist",
+            "AIF and TS over T = 1000, 1000 runs: mean regret, AIF's clusters, histogram",
+            seed_offset=5,
+        ),
+    )
+}
+
+
+def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str, Any]:
+    """The runner config (as TOML-like data) of sweep experiment ``name``."""
+    if name == "human-benefit":
+        agents = [f"{p}/{f}" for p in HUMAN_BENEFIT_POLICIES for f in ("none", "psda")]
+        scenarios = [
+            {"name": f"K{k}-C{c}-F{f}", "n_sites": k, "n_context": c, "n_labels": f}
+            for k, c, f in HUMAN_BENEFIT_CASES
+        ]
+        channel = {"fp_rate": 0.0}
+    elif name == "varying-fp":
+        agents = [f"{p}/{f}" for p in ("aif", "ts") for f in ("none", "naive", "psda")]
+        scenarios = [
+            {"name": f"FP{fp:g}", "n_sites": 5, "n_context": 3, "n_labels": 4, "fp_rate": fp}
+            for fp in VARYING_FP_RATES
+        ]
+        channel = {"fp_rate": 0.0}
+    elif name == "site-transitions":
+        agents = ["aif/psda", "aif/none", "oracle/none"]
+        scenarios = [{"name": "K15-C3-F12", "n_sites": 15, "n_context": 3, "n_labels": 12}]
+        channel = {"fp_rate": 0.0}
+    elif name == "asymptotic":
+        agents = ["aif/psda", "ts/psda"]
+        scenarios = [{"name": "K5-C3-F4", "n_sites": 5, "n_context": 3, "n_labels": 4}]
+        channel = {"fp_rate": 0.0}
+    else:
+        raise KeyError(f"{name!r} is not a sweep experiment")
+    return {
+        "root_seed": root_seed + EXPERIMENTS[name].seed_offset,
+        "runs": runs,
+        "horizon": horizon,
+        "agents": agents,
+        "channel": channel,
+        "scenarios": scenarios,
+    }

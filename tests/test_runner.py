@@ -1,0 +1,336 @@
+"""The Monte Carlo runner: seeding, executors, atomic writes, resume, refusal, SIGKILL safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from oacmab import load_reports, load_results
+from oacmab.config import config_hash, parse_config
+from oacmab.runner import (
+    DaskExecutor,
+    InProcessExecutor,
+    LocalExecutor,
+    SweepError,
+    TaskError,
+    execute_task,
+    plan_tasks,
+    run_seed,
+    run_sweep,
+)
+from oacmab.sim import simulate
+from oacmab.storage import RUNS, clean_temporary, finished_runs, run_dir_name
+from sweep_helpers import child_env, comparable, config, tiny_config, to_toml
+
+SCENARIO_COLUMNS = [
+    "scenario",
+    "K",
+    "C",
+    "F",
+    "preferred_label",
+    "fp_rate",
+    "assumed_fp_rate",
+    "downlink_interval",
+    "report_delay",
+    "run",
+]
+
+
+def test_run_seed_depends_only_on_root_scenario_and_run() -> None:
+    a = run_seed(5, 1, 2).generate_state(4)
+    assert np.array_equal(a, run_seed(5, 1, 2).generate_state(4))
+    others = [run_seed(5, 2, 1), run_seed(5, 1, 3), run_seed(6, 1, 2), run_seed(5, 0, 2)]
+    for other in others:
+        assert not np.array_equal(a, other.generate_state(4))
+
+
+def test_a_task_is_the_simulation_of_its_seed() -> None:
+    cfg = config()
+    task = plan_tasks(cfg)[4]  # scenario 1, run 1
+    assert task.key == (1, 1)
+    out = execute_task(task)
+    plan = cfg.plan(1)
+    direct = simulate(plan.scenario, plan.channel, plan.agents, cfg.horizon, run_seed(7, 1, 1))
+    steps = out.steps.to_pandas()
+    pd.testing.assert_frame_equal(
+        comparable(steps[list(direct.steps.columns)]).astype({"agent": object}),
+        comparable(direct.steps).astype({"agent": object}),
+    )
+    assert (steps["scenario"] == "noisy").all() and (steps["run"] == 1).all()
+    assert (steps[["K", "C", "F"]] == [4, 2, 3]).all().all()
+    assert (steps["fp_rate"] == 0.5).all() and (steps["assumed_fp_rate"] == 0.5).all()
+    assert (steps[["downlink_interval", "report_delay"]] == [3, 1]).all().all()
+
+
+def test_tables_are_tidy(tmp_path: Path) -> None:
+    cfg = config()
+    report = run_sweep(cfg, tmp_path / "out", InProcessExecutor())
+    assert (report.total, report.skipped, report.completed) == (6, 0, 6)
+    steps = load_results(tmp_path / "out")
+    assert list(steps.columns[: len(SCENARIO_COLUMNS)]) == SCENARIO_COLUMNS
+    assert len(steps) == 2 * 3 * 3 * 12  # scenarios x runs x agents x T
+    key = ["scenario", "agent", "run", "t"]
+    assert not steps.duplicated(key).any()
+    assert steps["t"].min() == 1 and steps["t"].max() == 12
+    # sorted by scenario and agent in config order, then run, then t
+    order = steps[["scenario", "agent"]].drop_duplicates().apply(tuple, axis=1).tolist()
+    assert order == [(s, a) for s in ("small", "noisy") for a in cfg.agents]
+    assert steps.groupby(["scenario", "agent"], sort=False)["run"].is_monotonic_increasing.all()
+    reports = load_reports(tmp_path / "out")
+    assert set(reports["agent"]) == {"aif/psda", "ts/naive"}  # ucb/none fuses nothing
+    psda = reports["agent"] == "aif/psda"
+    assert reports.loc[psda, "gamma1"].between(0, 1).all()
+    assert reports.loc[~psda, "gamma1"].isna().all()
+    assert (reports["step_arrive"] > reports["step_ref"]).all()
+    assert set(reports.groupby("scenario")["fp_rate"].first()) == {0.2, 0.5}
+
+
+def test_same_seed_twice_gives_identical_results(tmp_path: Path) -> None:
+    cfg = config()
+    run_sweep(cfg, tmp_path / "a", InProcessExecutor())
+    run_sweep(cfg, tmp_path / "b", InProcessExecutor())
+    pd.testing.assert_frame_equal(
+        comparable(load_results(tmp_path / "a")), comparable(load_results(tmp_path / "b"))
+    )
+    pd.testing.assert_frame_equal(load_reports(tmp_path / "a"), load_reports(tmp_path / "b"))
+    run_sweep(config(root_seed=8), tmp_path / "c", InProcessExecutor())
+    assert not np.array_equal(
+        load_results(tmp_path / "a")["arm"], load_results(tmp_path / "c")["arm"]
+    )
+
+
+def test_executors_give_identical_results(tmp_path: Path) -> None:
+    cfg = config()
+    run_sweep(cfg, tmp_path / "inproc", InProcessExecutor())
+    run_sweep(cfg, tmp_path / "local2", LocalExecutor(2))
+    run_sweep(cfg, tmp_path / "dask", DaskExecutor(workers=2))
+    expected_steps = comparable(load_results(tmp_path / "inproc"))
+    expected_reports = load_reports(tmp_path / "inproc")
+    for name in ("local2", "dask"):
+        pd.testing.assert_frame_equal(comparable(load_results(tmp_path / name)), expected_steps)
+        pd.testing.assert_frame_equal(load_reports(tmp_path / name), expected_reports)
+
+
+def test_resume_skips_finished_runs_and_cleans_temporaries(tmp_path: Path) -> None:
+    cfg = config()
+    out = tmp_path / "out"
+    run_sweep(cfg, out, InProcessExecutor())
+    full = comparable(load_results(out))
+    full_reports = load_reports(out)
+    # lose two runs, leave a half-written temporary behind
+    for key in [(0, 1), (1, 2)]:
+        run_dir = out / RUNS / run_dir_name(*key)
+        for f in run_dir.iterdir():
+            f.unlink()
+        run_dir.rmdir()
+    stale = out / RUNS / ".tmp-s000_r00001-xyz"
+    stale.mkdir()
+    (stale / "steps.parquet").write_bytes(b"half a file")
+    recomputed = []
+    report = run_sweep(
+        cfg,
+        out,
+        InProcessExecutor(),
+        on_run=lambda o, p: recomputed.append((o.scenario_index, o.run_index)),
+    )
+    assert sorted(recomputed) == [(0, 1), (1, 2)]
+    assert (report.total, report.skipped, report.completed) == (6, 4, 2)
+    assert not stale.exists()
+    pd.testing.assert_frame_equal(comparable(load_results(out)), full)
+    pd.testing.assert_frame_equal(load_reports(out), full_reports)
+    again = run_sweep(cfg, out, InProcessExecutor())
+    assert (again.skipped, again.completed) == (6, 0)
+
+
+def test_manifest_records_the_config(tmp_path: Path) -> None:
+    cfg = config()
+    run_sweep(cfg, tmp_path, InProcessExecutor())
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["config_hash"] == config_hash(cfg)
+    assert manifest["root_seed"] == 7
+    assert manifest["config"] == cfg.normalised()
+    assert manifest["agents"] == cfg.agents and manifest["scenarios"] == ["small", "noisy"]
+    assert "oacmab_version" in manifest and "created" in manifest
+    assert parse_config(manifest["config"]) == cfg
+
+
+def test_a_directory_of_another_config_is_refused(tmp_path: Path) -> None:
+    run_sweep(config(), tmp_path, InProcessExecutor())
+    before = sorted(p.name for p in (tmp_path / RUNS).iterdir())
+    manifest = (tmp_path / "manifest.json").read_text()
+    with pytest.raises(SweepError, match="different config") as info:
+        run_sweep(config(horizon=13), tmp_path, InProcessExecutor())
+    assert "horizon" in str(info.value) and "\n" not in str(info.value)
+    assert sorted(p.name for p in (tmp_path / RUNS).iterdir()) == before
+    assert (tmp_path / "manifest.json").read_text() == manifest
+
+
+def test_a_non_empty_directory_without_manifest_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(SweepError, match="not empty"):
+        run_sweep(config(), tmp_path, InProcessExecutor())
+    assert not (tmp_path / "manifest.json").exists()
+
+
+def test_a_directory_in_use_is_refused(tmp_path: Path) -> None:
+    import fcntl
+
+    (tmp_path / "out").mkdir()
+    with open(tmp_path / "out" / ".oacmab.lock", "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(SweepError, match="another oacmab sweep"):
+            run_sweep(config(), tmp_path / "out", InProcessExecutor())
+
+
+def test_a_failed_write_leaves_no_partial_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import pyarrow.parquet as pq
+
+    real = pq.write_table
+    calls = {"n": 0}
+
+    def flaky(table, where, **kw):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 4:  # the reports file of the second run
+            raise OSError("disk full")
+        return real(table, where, **kw)
+
+    monkeypatch.setattr(pq, "write_table", flaky)
+    with pytest.raises(OSError, match="disk full"):
+        run_sweep(config(), tmp_path, InProcessExecutor())
+    assert list(finished_runs(tmp_path)) == [(0, 0)]
+    assert clean_temporary(tmp_path) == 0  # the failed temporary was removed at once
+
+
+def test_a_failing_run_names_its_task(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import oacmab.sim
+
+    def broken(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(oacmab.sim, "simulate", broken)
+    with pytest.raises(TaskError, match="boom") as info:
+        run_sweep(config(), tmp_path, InProcessExecutor())
+    assert info.value.item.key == (0, 0)
+
+
+def _pgroup_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover
+        return True
+    return True
+
+
+def test_sigkill_part_way_then_resume_gives_exactly_the_uninterrupted_rows(
+    tmp_path: Path,
+) -> None:
+    data = tiny_config(
+        runs=24,
+        horizon=40,
+        agents=["ts/psda", "ucb/none"],
+        scenarios=[tiny_config()["scenarios"][0]],
+    )
+    cfg_path = tmp_path / "sweep.toml"
+    cfg_path.write_text(to_toml(data))
+    out = tmp_path / "killed"
+    total = 24
+    cmd = [
+        sys.executable,
+        "-m",
+        "oacmab",
+        "run",
+        str(cfg_path),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        env=child_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    pgid = proc.pid
+    try:
+        deadline = time.monotonic() + 120
+        while not finished_runs(out):
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < deadline, "no run finished within 120 s"
+            time.sleep(0.02)
+        time.sleep(random.uniform(0.0, 0.3))  # kill at an arbitrary moment
+        os.kill(proc.pid, signal.SIGKILL)  # the main process only: workers must notice
+        proc.wait(timeout=30)
+        n_before = len(finished_runs(out))
+        assert 1 <= n_before < total, "the sweep finished before it could be killed"
+        # the orphaned workers exit on their own once their parent is gone
+        deadline = time.monotonic() + 20
+        while _pgroup_alive(pgid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _pgroup_alive(pgid), "worker processes outlived the killed sweep"
+    finally:
+        if _pgroup_alive(pgid):
+            os.killpg(pgid, signal.SIGKILL)
+        if proc.stderr:
+            proc.stderr.close()
+    resumed = subprocess.run(cmd, env=child_env(), capture_output=True, text=True, timeout=180)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{total - n_before} new, {n_before} already there" in resumed.stderr
+    assert len(finished_runs(out)) == total
+    assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
+
+    cfg = parse_config(data)
+    run_sweep(cfg, tmp_path / "clean", InProcessExecutor())
+    killed, clean = load_results(out), load_results(tmp_path / "clean")
+    assert len(killed) == total * 2 * 40
+    assert not killed.duplicated(["scenario", "agent", "run", "t"]).any()
+    pd.testing.assert_frame_equal(comparable(killed), comparable(clean))
+    pd.testing.assert_frame_equal(load_reports(out), load_reports(tmp_path / "clean"))
+
+
+def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
+    tmp_path: Path,
+) -> None:
+    data = tiny_config(runs=30, horizon=40, agents=["ts/psda"])
+    cfg_path = tmp_path / "sweep.toml"
+    cfg_path.write_text(to_toml(data))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "oacmab", "run", str(cfg_path), "--out", str(out), "-j", "2"]
+    proc = subprocess.Popen(
+        cmd, env=child_env(), stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not finished_runs(out):
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, err
+        assert err.strip().splitlines()[-1].startswith("oacmab: error: interrupted")
+        assert "Traceback" not in err
+        deadline = time.monotonic() + 20
+        while _pgroup_alive(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _pgroup_alive(proc.pid)
+    finally:
+        if _pgroup_alive(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)
+    n_done = len(finished_runs(out))
+    assert 1 <= n_done < 60
+    assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
