@@ -191,6 +191,6 @@ def test_every_field_is_documented() -> None:
 
 
 def test_docs_field_table_is_current() -> None:
-    """docs/runner.md carries the generated table; regenerate it when a field changes."""
-    text = (REPO / "docs" / "runner.md").read_text()
+    """The README carries the generated table; regenerate it when a field changes."""
+    text = (REPO / "README.md").read_text()
     assert fields_markdown() in text

@@ -131,7 +131,7 @@ def test_cli_reproduce_and_plot(tmp_path: Path) -> None:
         (["reproduce", "fig9", "--out", "X"], "available: human-benefit, site-transitions"),
         (["reproduce", "all", "--out", "X", "--runs", "0"], "--runs must be >= 1"),
         (["reproduce", "all", "--out", "X", "--horizon", "-3"], "--horizon must be >= 1"),
-        (["reproduce", "all", "--out", "X", "--runs", "many"], "--runs must be an integer"),
+        (["reproduce", "all", "--out", "X", "--runs", "many"], "--runs 'many' is not an integer"),
         (["plot", "X"], "no stored results"),
     ],
 )

@@ -30,7 +30,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"oacmab: error: {message} (see '{self.prog} --help')\n")
 
 
-def _fail(message: str, status: int = EXIT_USAGE) -> int:
+def fail(message: str, status: int = EXIT_USAGE) -> int:
     sys.stderr.write(f"oacmab: error: {message}\n")
     return status
 
@@ -38,7 +38,7 @@ def _fail(message: str, status: int = EXIT_USAGE) -> int:
 # ---- oacmab run ------------------------------------------------------------------------------
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
@@ -48,28 +48,12 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _add_run(sub: Any) -> None:
-    from oacmab.config import fields_help
-
-    parser = sub.add_parser(
-        "run",
-        help="run (or resume) the Monte Carlo sweep of a TOML config",
-        description=textwrap.fill(
-            "Run every scenario x run of CONFIG into DIR: one Parquet file pair per finished run "
-            "(DIR/runs/sNNN_rNNNNN/{steps,reports}.parquet) and DIR/manifest.json. Running the "
-            "same command again resumes, skipping finished runs; a DIR holding results of a "
-            "different config is refused.",
-            width=88,
-        ),
-        epilog=fields_help(),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("config", metavar="CONFIG.toml", help="experiment config (TOML)")
-    parser.add_argument("--out", "-o", metavar="DIR", required=True, help="results directory")
+def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--executor``, ``--scheduler`` and ``--progress`` (run, reproduce)."""
     parser.add_argument(
         "--workers",
         "-j",
-        type=_positive_int,
+        type=positive_int,
         metavar="N",
         default=None,
         help="worker processes (local) or LocalCluster workers (dask); default: the core count",
@@ -93,46 +77,80 @@ def _add_run(sub: Any) -> None:
         default="auto",
         help="progress bar on stderr: auto (only on a terminal), always, never",
     )
+
+
+PROGRESS = {"auto": None, "always": True, "never": False}
+
+
+def guarded(args: argparse.Namespace, body: Callable[[], int]) -> int:
+    """Run ``body`` (a sweep into ``args.out``), turning its failures into exit statuses:
+    a user mistake -> 2 and one line; a failing run (a bug) -> 1 with its traceback;
+    Ctrl-C -> 130. Finished runs are always kept."""
+    from oacmab.config import ConfigError
+    from oacmab.runner import ExecutorError, SweepError, TaskError
+    from oacmab.storage import ResultsError
+
+    if args.scheduler is not None and args.executor != "dask":
+        return fail("--scheduler ADDR needs --executor dask")
+    try:
+        return body()
+    except (ConfigError, SweepError, ExecutorError, ResultsError) as exc:
+        return fail(str(exc))
+    except TaskError as exc:
+        traceback.print_exception(exc.error, file=sys.stderr)
+        key = getattr(exc.item, "key", None)
+        return fail(
+            f"run {key} failed: {exc}; finished runs are kept, rerun to resume", EXIT_FAILURE
+        )
+    except KeyboardInterrupt:
+        return fail(
+            f"interrupted; finished runs are kept in {args.out}: run the same command to resume",
+            EXIT_INTERRUPTED,
+        )
+
+
+def _add_run(sub: Any) -> None:
+    from oacmab.config import fields_help
+
+    parser = sub.add_parser(
+        "run",
+        help="run (or resume) the Monte Carlo sweep of a TOML config",
+        description=textwrap.fill(
+            "Run every scenario x run of CONFIG into DIR: one Parquet file pair per finished run "
+            "(DIR/runs/sNNN_rNNNNN/{steps,reports}.parquet) and DIR/manifest.json. Running the "
+            "same command again resumes, skipping finished runs; a DIR holding results of a "
+            "different config is refused.",
+            width=88,
+        ),
+        epilog=fields_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("config", metavar="CONFIG.toml", help="experiment config (TOML)")
+    parser.add_argument("--out", "-o", metavar="DIR", required=True, help="results directory")
+    add_execution_arguments(parser)
     parser.set_defaults(handler=_cmd_run)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from oacmab.config import ConfigError, load_config
-    from oacmab.runner import (
-        ExecutorError,
-        SweepError,
-        TaskError,
-        make_executor,
-        run_sweep,
-    )
+    from oacmab.runner import make_executor, run_sweep
 
     try:
         config = load_config(args.config)
     except ConfigError as exc:
-        return _fail(str(exc))
-    if args.scheduler is not None and args.executor != "dask":
-        return _fail("--scheduler ADDR needs --executor dask")
-    try:
+        return fail(str(exc))
+
+    def body() -> int:
         executor = None
         if args.executor == "dask":
             executor = make_executor("dask", workers=args.workers, scheduler=args.scheduler)
-        progress = {"auto": None, "always": True, "never": False}[args.progress]
-        report = run_sweep(config, args.out, executor, workers=args.workers, progress=progress)
-    except (SweepError, ExecutorError) as exc:
-        return _fail(str(exc))
-    except TaskError as exc:
-        traceback.print_exception(exc.error, file=sys.stderr)
-        key = getattr(exc.item, "key", None)
-        return _fail(
-            f"run {key} failed: {exc}; finished runs are kept, rerun to resume", EXIT_FAILURE
+        report = run_sweep(
+            config, args.out, executor, workers=args.workers, progress=PROGRESS[args.progress]
         )
-    except KeyboardInterrupt:
-        return _fail(
-            f"interrupted; finished runs are kept in {args.out}: run the same command to resume",
-            EXIT_INTERRUPTED,
-        )
-    sys.stderr.write(f"oacmab: {report.line()}\n")
-    return 0
+        sys.stderr.write(f"oacmab: {report.line()}\n")
+        return 0
+
+    return guarded(args, body)
 
 
 # ---- oacmab summary --------------------------------------------------------------------------
@@ -208,9 +226,9 @@ def _cmd_summary(args: argparse.Namespace) -> int:
         manifest = read_manifest(args.directory)
         header, rows = summary_table(args.directory)
     except ResultsError as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     if not rows:
-        return _fail(f"{args.directory}: no finished runs yet")
+        return fail(f"{args.directory}: no finished runs yet")
     config = manifest["config"]
     n_done = len(finished_runs(args.directory))
     n_total = len(config["scenarios"]) * config["runs"]
@@ -266,7 +284,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return handler(args)
     except KeyboardInterrupt:
-        return _fail("interrupted", EXIT_INTERRUPTED)
+        return fail("interrupted", EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":  # pragma: no cover

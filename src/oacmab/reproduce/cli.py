@@ -5,37 +5,28 @@ from __future__ import annotations
 import argparse
 import sys
 import textwrap
-import traceback
 from typing import Any
 
+from ..cli import PROGRESS, add_execution_arguments, fail, guarded, positive_int
 from .experiments import EXPERIMENTS
 
-EXIT_USAGE = 2
-EXIT_FAILURE = 1
-EXIT_INTERRUPTED = 130
 
+def _at_least_one(flag: str) -> Any:
+    """``positive_int`` whose message names ``flag``."""
 
-def _fail(message: str, status: int = EXIT_USAGE) -> int:
-    sys.stderr.write(f"oacmab: error: {message}\n")
-    return status
-
-
-def _int_at_least_one(flag: str) -> Any:
     def parse(text: str) -> int:
         try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be an integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{flag} must be >= 1, got {value}")
-        return value
+            return positive_int(text)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{flag} {exc}") from None
 
     return parse
 
 
 def add_reproduce(sub: Any) -> None:
     lines = [
-        f"  {e.name:<22} Fig. {e.figure}: {e.description} (default {e.runs} runs, T = {e.horizon})"
+        f"  {e.name:<22} Fig. {e.figure}: {e.description} "
+        f"(default {e.runs} run{'s' if e.runs > 1 else ''}, T = {e.horizon})"
         for e in EXPERIMENTS.values()
     ]
     lines.append(f"  {'all':<22} every experiment above")
@@ -57,37 +48,17 @@ def add_reproduce(sub: Any) -> None:
     parser.add_argument("--out", "-o", metavar="DIR", required=True, help="output directory")
     parser.add_argument(
         "--runs",
-        type=_int_at_least_one("--runs"),
+        type=_at_least_one("--runs"),
         default=None,
         metavar="N",
         help="Monte Carlo runs (default: the paper's)",
     )
     parser.add_argument(
         "--horizon",
-        type=_int_at_least_one("--horizon"),
+        type=_at_least_one("--horizon"),
         default=None,
         metavar="T",
         help="steps per run (default: the paper's)",
-    )
-    parser.add_argument(
-        "--executor",
-        choices=("local", "dask"),
-        default="local",
-        help="local worker processes (default) or a Dask cluster",
-    )
-    parser.add_argument(
-        "--scheduler",
-        metavar="ADDR",
-        default=None,
-        help="Dask scheduler address; without it --executor dask starts a LocalCluster",
-    )
-    parser.add_argument(
-        "--workers",
-        "-j",
-        type=_int_at_least_one("--workers"),
-        default=None,
-        metavar="N",
-        help="worker processes; default: the core count",
     )
     parser.add_argument(
         "--seed",
@@ -96,52 +67,37 @@ def add_reproduce(sub: Any) -> None:
         metavar="S",
         help="root seed (default 2024; each experiment offsets it)",
     )
-    parser.add_argument(
-        "--progress",
-        choices=("auto", "always", "never"),
-        default="auto",
-        help="progress bar on stderr: auto (only on a terminal), always, never",
-    )
+    add_execution_arguments(parser)
     parser.set_defaults(handler=cmd_reproduce)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from ..config import ConfigError
-    from ..runner import ExecutorError, SweepError, TaskError
-    from ..storage import ResultsError
     from .driver import DEFAULT_ROOT_SEED, ExecutorChoice, ReproduceError, reproduce
 
-    if args.scheduler is not None and args.executor != "dask":
-        return _fail("--scheduler ADDR needs --executor dask")
     if args.seed is not None and args.seed < 0:
-        return _fail(f"--seed must be >= 0, got {args.seed}")
-    progress = {"auto": None, "always": True, "never": False}[args.progress]
-    try:
-        summary = reproduce(
-            args.experiment,
-            args.out,
-            runs=args.runs,
-            horizon=args.horizon,
-            executor=ExecutorChoice(args.executor, args.workers, args.scheduler),
-            root_seed=DEFAULT_ROOT_SEED if args.seed is None else args.seed,
-            progress=progress,
+        return fail(f"--seed must be >= 0, got {args.seed}")
+
+    def body() -> int:
+        try:
+            summary = reproduce(
+                args.experiment,
+                args.out,
+                runs=args.runs,
+                horizon=args.horizon,
+                executor=ExecutorChoice(args.executor, args.workers, args.scheduler),
+                root_seed=DEFAULT_ROOT_SEED if args.seed is None else args.seed,
+                progress=PROGRESS[args.progress],
+            )
+        except ReproduceError as exc:
+            return fail(str(exc))
+        total = sum(summary.seconds.values())
+        sys.stderr.write(
+            f"oacmab: {len(summary.figures)} figure files in {args.out}/figures, report "
+            f"{summary.report}; wall time {total:.1f} s\n"
         )
-    except (ReproduceError, ConfigError, SweepError, ExecutorError, ResultsError) as exc:
-        return _fail(str(exc))
-    except TaskError as exc:
-        traceback.print_exception(exc.error, file=sys.stderr)
-        return _fail(f"a run failed: {exc}; finished runs are kept, rerun to resume", EXIT_FAILURE)
-    except KeyboardInterrupt:
-        return _fail(
-            f"interrupted; finished runs are kept in {args.out}: run the same command to resume",
-            EXIT_INTERRUPTED,
-        )
-    total = sum(summary.seconds.values())
-    sys.stderr.write(
-        f"oacmab: {len(summary.figures)} figure files in {args.out}/figures, report "
-        f"{summary.report}; wall time {total:.1f} s\n"
-    )
-    return 0
+        return 0
+
+    return guarded(args, body)
 
 
 def add_plot(sub: Any) -> None:
@@ -162,6 +118,6 @@ def cmd_plot(args: argparse.Namespace) -> int:
     try:
         figures, report = redraw(args.directory)
     except (ReproduceError, ResultsError) as exc:
-        return _fail(str(exc))
+        return fail(str(exc))
     sys.stderr.write(f"oacmab: redrew {len(figures)} figure files and {report}\n")
     return 0
