@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -71,11 +72,15 @@ def test_every_experiment_runs_end_to_end(reproduced) -> None:
     for claim in ("Claim 1", "Claim 2", "Claim 3", "Claim 4"):
         assert claim in report
     assert "Not checked" not in report
+    assert "wall time" in report
 
 
 def test_rerun_keeps_finished_runs_and_plot_redraws(reproduced) -> None:
     out, _ = reproduced
     before = load_results(out / "varying-fp")
+    timings = json.loads((out / "timings.json").read_text())
+    assert set(timings) == set(EXPERIMENTS)
+    assert all(t["computed"] > 0 and t["seconds"] > 0 for t in timings.values())
     again = reproduce(
         "varying-fp",
         out,
@@ -87,6 +92,8 @@ def test_rerun_keeps_finished_runs_and_plot_redraws(reproduced) -> None:
     )
     assert again.computed["varying-fp"] == 0 and again.kept["varying-fp"] == 9
     pd.testing.assert_frame_equal(load_results(out / "varying-fp"), before)
+    # a call that computed nothing keeps the wall time of the call that did
+    assert json.loads((out / "timings.json").read_text()) == timings
     for stem in FIGURES["varying-fp"]:
         (out / "figures" / f"{stem}.png").unlink()
     figures, report = redraw(out)

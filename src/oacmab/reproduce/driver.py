@@ -30,7 +30,7 @@ import pandas as pd
 
 from ..config import parse_config
 from ..runner import run_sweep
-from ..runner.executors import make_executor
+from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
 from ..storage import load_reports, load_results
 from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
@@ -38,6 +38,7 @@ from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
 DEFAULT_ROOT_SEED = 2024
 POSTERIOR = "posterior-transitions"
 FIGURES = "figures"
+TIMINGS = "timings.json"
 
 
 class ReproduceError(Exception):
@@ -205,9 +206,30 @@ def reproduce(
             f"[{exp_name}] done in {summary.seconds[exp_name]:.1f} s "
             f"({summary.computed[exp_name]} computed, {summary.kept[exp_name]} kept)"
         )
-    figures, report_path = redraw(out, timings=summary.seconds)
+    _record_timings(out, summary, executor)
+    figures, report_path = redraw(out)
     summary.figures, summary.report = figures, report_path
     return summary
+
+
+def _record_timings(out: Path, summary: ReproduceSummary, executor: ExecutorChoice) -> None:
+    """Merge this call's wall times into ``out/timings.json`` (read by the report)."""
+    path = out / TIMINGS
+    timings = json.loads(path.read_text()) if path.exists() else {}
+    for name, seconds in summary.seconds.items():
+        if summary.computed[name] == 0 and name in timings:
+            continue  # nothing new was computed: keep the time of the call that did
+        timings[name] = {
+            "seconds": round(seconds, 2),
+            "computed": summary.computed[name],
+            "kept": summary.kept[name],
+            "executor": executor.kind,
+            "workers": executor.workers or default_workers(),
+        }
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(timings, indent=2))
+    os.replace(tmp, path)
 
 
 def present_experiments(out: Path) -> list[str]:
@@ -220,7 +242,7 @@ def present_experiments(out: Path) -> list[str]:
     return found
 
 
-def redraw(out: str | Path, timings: dict[str, float] | None = None) -> tuple[list[Path], Path]:
+def redraw(out: str | Path) -> tuple[list[Path], Path]:
     """Draw every figure and write ``report.md`` from the results stored in ``out``."""
     from ..plots import (
         plot_asymptotic,
@@ -280,7 +302,9 @@ def redraw(out: str | Path, timings: dict[str, float] | None = None) -> tuple[li
             paths += save_figure(
                 plot_final_histogram(steps, ["aif/psda", "ts/psda"]), figdir / "hist"
             )
-    report = write_report(out, data, timings or {})
+    timings_path = out / TIMINGS
+    timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+    report = write_report(out, data, timings)
     return paths, report
 
 

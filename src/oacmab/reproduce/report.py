@@ -182,7 +182,7 @@ def decision_times(data: dict[str, Any]) -> list[str]:
     return [*lines, ""]
 
 
-def write_report(out: Path, data: dict[str, Any], timings: dict[str, float]) -> Path:
+def write_report(out: Path, data: dict[str, Any], timings: dict[str, dict[str, Any]]) -> Path:
     """Write ``out/report.md`` from the loaded results ``data`` (per experiment)."""
     lines = [
         "# Reproduction of Sec. IV of Wakayama & Ahmed (RA-L 2024)",
@@ -194,10 +194,20 @@ def write_report(out: Path, data: dict[str, Any], timings: dict[str, float]) -> 
         "",
     ]
     if timings:
-        lines += ["| experiment | figure | wall time of this call |", "| --- | --- | ---: |"]
-        for name, sec in timings.items():
-            lines.append(f"| {name} | {EXPERIMENTS[name].figure} | {sec:.1f} s |")
-        lines += [f"| total | | {sum(timings.values()):.1f} s |", ""]
+        lines += [
+            "Wall time of the last `oacmab reproduce` call that computed each experiment "
+            "(runs computed / kept from earlier calls):",
+            "",
+            "| experiment | figure | runs computed | kept | executor | wall time |",
+            "| --- | --- | ---: | ---: | --- | ---: |",
+        ]
+        for name, t in timings.items():
+            lines.append(
+                f"| {name} | {EXPERIMENTS[name].figure} | {t['computed']} | {t['kept']} | "
+                f"{t['executor']} x {t['workers']} | {t['seconds']:.1f} s |"
+            )
+        total = sum(t["seconds"] for t in timings.values())
+        lines += [f"| total | | | | | {total:.1f} s ({total / 60:.1f} min) |", ""]
     for part in (claim_human_benefit, claim_psda, claim_aif_vs_ts, claim_asymptotic):
         lines += part(data)
     lines += decision_times(data)
