@@ -208,3 +208,18 @@ def test_simulate_is_deterministic_and_agent_order_free() -> None:
     a = a[cols].sort_values(["agent", "t"]).reset_index(drop=True)
     b = b[cols].sort_values(["agent", "t"]).reset_index(drop=True)
     assert a.equals(b)
+
+
+def test_own_sites_example_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    import re
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "own_sites.py"
+    runpy.run_path(str(script), run_name="__main__")
+    out = capsys.readouterr().out
+    regrets = re.findall(
+        r"^(aif/psda|ts/psda)\s+mean final regret over 5 runs: ([0-9.]+)$", out, flags=re.M
+    )
+    assert [name for name, _ in regrets] == ["aif/psda", "ts/psda"]
+    assert all(0.0 <= float(v) <= 60.0 for _, v in regrets)
