@@ -152,3 +152,68 @@ def test_approaches_exact_posterior_as_prior_tightens() -> None:
     assert np.all(errors[:, -1] < 0.05)
     # loose priors are genuinely non-Gaussian posteriors: the check above is not vacuous
     assert mean_error[0] > 0.1
+
+
+def _refine_longdouble(m0: np.ndarray, s0: np.ndarray, label: int, z: np.ndarray) -> np.ndarray:
+    """A few Newton steps in extended precision on the optimality condition
+    G(z) = (z - m0) + S0 (softmax(z) - e_f) = 0, Jacobian I + S0 (diag(p) - p p')."""
+    ld = np.longdouble
+    m, s, x = m0.astype(ld), s0.astype(ld), z.astype(ld)
+    n = x.shape[0]
+    for _ in range(6):
+        e = np.exp(x - x.max())
+        p = e / e.sum()
+        grad = p.copy()
+        grad[label] -= 1
+        g = (x - m) + s @ grad
+        jac = np.eye(n, dtype=ld) + s @ (np.diag(p) - np.outer(p, p))
+        # Gaussian elimination with partial pivoting (numpy's solvers are double only)
+        a = np.concatenate([jac, g[:, None]], axis=1)
+        for c in range(n):
+            piv = c + int(np.argmax(np.abs(a[c:, c])))
+            a[[c, piv]] = a[[piv, c]]
+            a[c + 1 :] -= np.outer(a[c + 1 :, c] / a[c, c], a[c])
+        step = np.zeros(n, dtype=ld)
+        for c in range(n - 1, -1, -1):
+            step[c] = (a[c, n] - a[c, c + 1 : n] @ step[c + 1 :]) / a[c, c]
+        x = x - step
+    return x.astype(np.float64)
+
+
+@pytest.mark.parametrize("log10_min_eig", [-3.0, -6.0, -10.0])
+def test_newton_converges_on_ill_conditioned_logit_priors(log10_min_eig: float) -> None:
+    """Logit priors with eigenvalues in 10^[log10_min_eig, 3] (condition numbers up to 1e13)
+    and logits up to ~300: the damped Newton solve converges without a ConvergenceWarning
+    (a regression test: the Armijo test once backtracked forever when the decrement sat at
+    the objective's rounding level), and its mode matches an extended-precision Newton
+    refinement to the accuracy double precision allows for the conditioning: measured
+    relative errors are about cond(S0) * 1e-17 (<= 4e-9 up to cond 1e9)."""
+    import warnings
+
+    from oacmab.update.laplace import solve_logits
+
+    rng = np.random.default_rng(int(-log10_min_eig))
+    tol = {-3.0: 1e-10, -6.0: 1e-7}.get(log10_min_eig)
+    # the extreme case is cheap to check (no refinement) and needs many problems: the old
+    # Armijo test failed on about 1 in 10^4 of them
+    for _ in range(15 if tol is not None else 300):
+        n_labels, n_prior = int(rng.integers(2, 13)), 30 if tol is not None else 50
+        s0 = np.empty((n_prior, n_labels, n_labels))
+        for q in range(n_prior):
+            basis, _ = np.linalg.qr(rng.normal(size=(n_labels, n_labels)))
+            eig = 10 ** rng.uniform(log10_min_eig, 3, size=n_labels)
+            s0[q] = (basis * eig) @ basis.T
+            s0[q] = 0.5 * (s0[q] + s0[q].T)
+        m0 = rng.normal(size=(n_prior, n_labels)) * 10 ** rng.uniform(-1, 2.5, (n_prior, 1))
+        index = np.repeat(np.arange(n_prior), n_labels)
+        labels = np.tile(np.arange(n_labels), n_prior)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            sol = solve_logits(m0, s0, np.zeros(n_prior, bool), index, labels)
+        assert np.all(sol.iterations > 0)
+        assert np.all(np.isfinite(sol.log_evidence)) and np.all(np.isfinite(sol.kl))
+        if tol is None:
+            continue  # cond up to 1e13: convergence and finiteness only
+        for b in rng.choice(len(labels), size=5, replace=False):
+            ref = _refine_longdouble(m0[index[b]], s0[index[b]], labels[b], sol.z[b])
+            np.testing.assert_allclose(sol.z[b], ref, rtol=0, atol=tol * (1 + np.abs(ref).max()))

@@ -20,6 +20,10 @@ from .._validate import FloatArray, IntArray
 
 _ARMIJO = 1e-4
 _MAX_BACKTRACK = 60
+#: Relative rounding error allowed in comparisons of the objective (a few ulps per term).
+_ROUNDING = 16 * 2.220446049250313e-16
+#: Newton steps at the rounding level of the objective after which the solve has converged.
+_ROUNDING_STEPS = 4
 # Reassociation and contraction (FMA) let the compiler vectorise the small dot products; NaN
 # and inf semantics are kept (no "nnan"/"ninf"), so the positive-definiteness tests still work.
 _FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
@@ -224,6 +228,7 @@ def laplace_logits_kernel(
                 lse = lse_cold
                 g0 = g_cold
         converged = False
+        rounding_steps = 0
         it = 0
         while it < max_iter:
             it += 1
@@ -255,18 +260,26 @@ def laplace_logits_kernel(
                 u[i] = s
                 d_pr += delta[i] * pr[i]
                 d_u += delta[i] * s
+            # Rounding level of g: its terms are of size |z_f|, |lse| and quad / 2.
+            slack = _ROUNDING * (1.0 + abs(z[f]) + abs(lse) + 0.5 * quad)
             t = 1.0
             gn = g0
             lse_n = lse
+            accepted = False
             for _ in range(_MAX_BACKTRACK):
                 for i in range(n):
                     zn[i] = z[i] + t * delta[i]
                 lse_n = _logsumexp(zn)
                 gn = 0.5 * (quad + 2.0 * t * d_pr + t * t * d_u) - zn[f] + lse_n
-                # Accept on Armijo, or when the decrement is at rounding level.
-                if gn <= g0 - _ARMIJO * t * dec or dec < 1e-14:
+                # Armijo, with the rounding slack; a decrement below the rounding level of
+                # g cannot be judged by g, so the full Newton step is taken.
+                if gn <= g0 - _ARMIJO * t * dec + slack or dec <= slack:
+                    accepted = True
                     break
                 t *= 0.5
+            if not accepted:  # no measurable decrease in any direction: optimal to rounding
+                converged = dec <= 1e4 * slack
+                break
             z_max = 0.0
             for i in range(n):
                 z[i] = zn[i]
@@ -276,11 +289,17 @@ def laplace_logits_kernel(
             quad = quad + 2.0 * t * d_pr + t * t * d_u
             lse = lse_n
             g0 = gn
-            # Newton converges quadratically here: after a full step of size s the error is
-            # O(s^2), so a full step below tol^(1/2) leaves an error of order tol.
+            # Converged after a full Newton step below the tolerance (in the quadratic regime
+            # the remaining error is of order step^2), or after several steps whose decrement
+            # is at the rounding level of g (the gradient's own noise floor).
             if t == 1.0 and step_max <= tol * (1.0 + z_max):
                 converged = True
                 break
+            if dec <= slack:
+                rounding_steps += 1
+                if rounding_steps >= _ROUNDING_STEPS:
+                    converged = True
+                    break
         status[b] = it if converged else -2
 
         # Laplace covariance and summaries at the mode.
