@@ -229,6 +229,7 @@ def laplace_logits_kernel(
                 g0 = g_cold
         converged = False
         rounding_steps = 0
+        prev_step = 0.0
         it = 0
         while it < max_iter:
             it += 1
@@ -289,12 +290,22 @@ def laplace_logits_kernel(
             quad = quad + 2.0 * t * d_pr + t * t * d_u
             lse = lse_n
             g0 = gn
-            # Converged after a full Newton step below the tolerance (in the quadratic regime
-            # the remaining error is of order step^2), or after several steps whose decrement
-            # is at the rounding level of g (the gradient's own noise floor).
-            if t == 1.0 and step_max <= tol * (1.0 + z_max):
-                converged = True
-                break
+            # Converged after a full Newton step below the tolerance, or when two full steps
+            # in a row contract so fast that the error left is below it: with the rate
+            # r = s_k / s_{k-1} < 1, the remaining error is at most ~ s_k r / (1 - r) (exact
+            # for linear convergence, an over-estimate for Newton's quadratic one); or after
+            # several steps whose decrement is at the rounding level of g (the gradient's own
+            # noise floor).
+            if t == 1.0:
+                bound = tol * (1.0 + z_max)
+                if step_max <= bound or (
+                    step_max < prev_step and step_max * step_max <= bound * (prev_step - step_max)
+                ):
+                    converged = True
+                    break
+                prev_step = step_max
+            else:
+                prev_step = 0.0
             if dec <= slack:
                 rounding_steps += 1
                 if rounding_steps >= _ROUNDING_STEPS:
