@@ -24,6 +24,8 @@ _MAX_BACKTRACK = 60
 _ROUNDING = 16 * 2.220446049250313e-16
 #: Newton steps at the rounding level of the objective after which the solve has converged.
 _ROUNDING_STEPS = 4
+#: Relative residual of the optimality condition accepted when Newton runs out of iterations.
+_RESIDUAL = 1e-8
 # Reassociation and contraction (FMA) let the compiler vectorise the small dot products; NaN
 # and inf semantics are kept (no "nnan"/"ninf"), so the positive-definiteness tests still work.
 _FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
@@ -311,6 +313,23 @@ def laplace_logits_kernel(
                 if rounding_steps >= _ROUNDING_STEPS:
                     converged = True
                     break
+        if not converged:
+            # Out of iterations (or a failed factorisation) on a problem at the limit of double
+            # precision (a logit prior with condition number ~1e15 and beyond): accept the
+            # iterate if it satisfies the optimality condition (z - m0) + S0 (p - e_f) = 0 to
+            # within _RESIDUAL of its scale, a form that does not involve S0^-1.
+            lse_r = _logsumexp(z)
+            sq = s0[q]
+            res_max = 0.0
+            scale = 1.0
+            for i in range(n):
+                acc = z[i] - mq[i]
+                for k in range(n):
+                    acc += sq[i, k] * (np.exp(z[k] - lse_r) - (1.0 if k == f else 0.0))
+                    scale = max(scale, abs(sq[i, k]))
+                res_max = max(res_max, abs(acc))
+                scale = max(scale, abs(z[i]))
+            converged = res_max <= _RESIDUAL * scale
         status[b] = it if converged else -2
 
         # Laplace covariance and summaries at the mode.

@@ -131,6 +131,12 @@ def solve_logits(
             "cov must be positive definite: the logit covariance A Sigma A^T of a mixand "
             "is not (the covariance is singular along the context direction)"
         )
+    if not (np.all(np.isfinite(log_ev)) and np.all(np.isfinite(kl))):
+        raise FloatingPointError(
+            "Laplace solve failed: the Hessian at the mode is not positive definite in double "
+            "precision (the logit prior covariance is too ill-conditioned); refusing to return "
+            "NaN"
+        )
     if np.any(status == -2):
         warnings.warn(
             f"Laplace Newton solve did not converge for {int(np.sum(status == -2))} problem(s)",
