@@ -217,3 +217,35 @@ def test_newton_converges_on_ill_conditioned_logit_priors(log10_min_eig: float) 
         for b in rng.choice(len(labels), size=5, replace=False):
             ref = _refine_longdouble(m0[index[b]], s0[index[b]], labels[b], sol.z[b])
             np.testing.assert_allclose(sol.z[b], ref, rtol=0, atol=tol * (1 + np.abs(ref).max()))
+
+
+def test_newton_does_not_oscillate_on_a_broad_prior() -> None:
+    """A logit prior met in a PSDA simulation (F = 4, S0 eigenvalues 0.3 .. 45, label 2): with
+    a weak Armijo constant (1e-4) Newton accepted full steps that bounced between two points
+    for 100 iterations and raised ConvergenceWarning. The mode must be found, and must
+    satisfy the optimality condition (z - m0) + S0 (softmax(z) - e_f) = 0."""
+    import warnings
+
+    from scipy.special import softmax
+
+    from oacmab.update.laplace import solve_logits
+
+    m0 = np.array([4.531359804150055, 2.634860140623979, -0.740277765783871, 3.5740578210098737])
+    s0 = np.array(
+        [
+            [12.157931225026122, 11.796896470156739, 9.13004543247583, 11.915126872340721],
+            [11.796896470156739, 12.377011318062326, 9.124799226617817, 11.701292985162546],
+            [9.13004543247583, 9.124799226617817, 17.69706398664087, 9.048091354265068],
+            [11.915126872340721, 11.701292985162546, 9.048091354265068, 12.335488788231103],
+        ]
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sol = solve_logits(m0[None], s0[None], np.zeros(1, bool), np.zeros(1, int), np.array([2]))
+    assert sol.iterations[0] <= 10
+    z = sol.z[0]
+    grad = softmax(z)
+    grad[2] -= 1.0
+    np.testing.assert_allclose((z - m0) + s0 @ grad, 0.0, atol=1e-9)
+    ref = _refine_longdouble(m0, s0, 2, z)
+    np.testing.assert_allclose(z, ref, rtol=0, atol=1e-10)

@@ -18,7 +18,10 @@ from numba import njit
 
 from .._validate import FloatArray, IntArray
 
-_ARMIJO = 1e-4
+# Sufficient-decrease constant of the Armijo test. It must be < 1/2 to let Newton take full
+# steps near the mode; a small one (1e-4) let Newton oscillate between two points for
+# hundreds of steps on broad priors, so it is 1/4 (Boyd & Vandenberghe suggest 0.01-0.3).
+_ARMIJO = 0.25
 _MAX_BACKTRACK = 60
 #: Relative rounding error allowed in comparisons of the objective (a few ulps per term).
 _ROUNDING = 16 * 2.220446049250313e-16
