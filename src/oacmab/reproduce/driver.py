@@ -20,7 +20,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -306,10 +306,3 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
     report = write_report(out, data, timings)
     return paths, report
-
-
-def parse_experiment_list(names: Sequence[str]) -> list[str]:
-    out: list[str] = []
-    for n in names:
-        out += experiment_names(n)
-    return out

@@ -6,7 +6,7 @@ silent the choices of ``shared/notes/math.md`` section 5 apply (see the README).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 #: Fig. result_1's (K, C, F) cases.
@@ -35,7 +35,6 @@ class Experiment:
     figure: str
     description: str
     seed_offset: int = 0
-    options: dict[str, Any] = field(default_factory=dict)
 
 
 EXPERIMENTS: dict[str, Experiment] = {
