@@ -74,8 +74,7 @@ class FieldError(ValueError):
         super().__init__(f"{field} = {self.shown}: {allowed}")
 
 
-class ConfigError(Exception):
-    """A user mistake in an experiment config; ``str(error)`` is one line for the terminal."""
+from .errors import ConfigError  # noqa: E402  (re-exported)
 
 
 class _Section(BaseModel):

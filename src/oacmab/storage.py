@@ -72,8 +72,7 @@ REPORT_COLUMNS: tuple[tuple[str, str], ...] = (
 _RUN_DIR = re.compile(r"^s(\d{3,})_r(\d{5,})$")
 
 
-class ResultsError(Exception):
-    """A results directory that cannot be read (no manifest, corrupt files); one line."""
+from .errors import ResultsError  # noqa: E402  (re-exported: the results layer raises it)
 
 
 def run_dir_name(scenario_index: int, run_index: int) -> str:

@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from ..config import parse_config
+from ..errors import UserError
 from ..runner import run_sweep
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
@@ -41,7 +42,7 @@ FIGURES = "figures"
 TIMINGS = "timings.json"
 
 
-class ReproduceError(Exception):
+class ReproduceError(UserError):
     """A user mistake or an unusable output directory; ``str()`` is one line."""
 
 

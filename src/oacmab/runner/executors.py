@@ -20,6 +20,8 @@ from itertools import islice
 from types import TracebackType
 from typing import Any, Protocol, TypeVar
 
+from ..errors import UserError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -28,7 +30,7 @@ R = TypeVar("R")
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
-class ExecutorError(Exception):
+class ExecutorError(UserError):
     """An executor cannot start (e.g. no Dask scheduler at the address); one line."""
 
 

@@ -38,6 +38,7 @@ from oacmab.storage import (
     write_run,
 )
 
+from ..errors import UserError
 from .executors import Executor, default_workers, make_executor
 from .tasks import RunOutput, RunTask, execute_task
 
@@ -47,7 +48,7 @@ FORMAT_VERSION = 1
 SEEDING = "SeedSequence(root_seed, spawn_key=(scenario_index, run_index))"
 
 
-class SweepError(Exception):
+class SweepError(UserError):
     """The output directory cannot be used (other config, not empty, locked); one line."""
 
 

@@ -1,4 +1,4 @@
-"""``oacmab reproduce`` and ``oacmab plot`` subcommands (registered by :mod:`oacmab.cli`)."""
+"""``oacmab reproduce`` and ``oacmab plot``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import sys
 import textwrap
 from typing import Any
 
-from ..cli import PROGRESS, add_execution_arguments, fail, guarded, positive_int
-from .experiments import EXPERIMENTS
+from .common import PROGRESS, add_execution_arguments, fail, guarded, positive_int
 
 
 def _at_least_one(flag: str) -> Any:
@@ -24,6 +23,8 @@ def _at_least_one(flag: str) -> Any:
 
 
 def add_reproduce(sub: Any) -> None:
+    from oacmab.reproduce.experiments import EXPERIMENTS
+
     lines = [
         f"  {e.name:<22} Fig. {e.figure}: {e.description} "
         f"(default {e.runs} run{'s' if e.runs > 1 else ''}, T = {e.horizon})"
@@ -72,7 +73,7 @@ def add_reproduce(sub: Any) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .driver import DEFAULT_ROOT_SEED, ExecutorChoice, ReproduceError, reproduce
+    from oacmab.reproduce.driver import DEFAULT_ROOT_SEED, ExecutorChoice, ReproduceError, reproduce
 
     if args.seed is not None and args.seed < 0:
         return fail(f"--seed must be >= 0, got {args.seed}")
@@ -112,8 +113,8 @@ def add_plot(sub: Any) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from ..storage import ResultsError
-    from .driver import ReproduceError, redraw
+    from oacmab.reproduce.driver import ReproduceError, redraw
+    from oacmab.storage import ResultsError
 
     try:
         figures, report = redraw(args.directory)
