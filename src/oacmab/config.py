@@ -33,7 +33,6 @@ import tomllib
 import types
 import typing
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
@@ -48,7 +47,7 @@ from pydantic import (
 from pydantic.fields import FieldInfo
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
-    from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
+    from oacmab.sim import ScenarioPlan
 
 #: Policies and fusion modes of an agent string ``"<policy>/<fusion>"`` (paper Sec. IV-B).
 POLICIES: tuple[str, ...] = ("aif", "ts", "ucb", "egreedy", "softmax", "random", "oracle")
@@ -191,6 +190,12 @@ class ScenarioSection(_Section):
     assumed_fp_rate: Probability | None = Field(
         default=None, description="Override of belief.assumed_fp_rate for this scenario."
     )
+    seed_group: int | None = Field(
+        default=None,
+        ge=0,
+        description="Seed key of the scenario's runs (unset: its index): scenarios with the same "
+        "K, C, F and seed_group share sites and outcome streams (common random numbers).",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> ScenarioSection:
@@ -314,6 +319,7 @@ class ExperimentConfig(_Section):
             BeliefParams,
             ChannelSpec,
             PolicyParams,
+            ScenarioPlan,
             ScenarioSpec,
         )
 
@@ -364,7 +370,8 @@ class ExperimentConfig(_Section):
             "downlink_interval": self.channel.downlink_interval,
             "report_delay": self.channel.report_delay,
         }
-        return ScenarioPlan(index, scenario, channel, agents, columns)
+        seed_index = index if scen.seed_group is None else scen.seed_group
+        return ScenarioPlan(index, scenario, channel, agents, columns, seed_index)
 
     def normalised(self) -> dict[str, Any]:
         """The config as plain JSON data with every default filled in."""
@@ -389,21 +396,6 @@ def _build(factory: Callable[..., _T], where: str, *args: Any, **kwargs: Any) ->
         raise FieldError(
             f"{where}.{match['field']}", None, match["allowed"], shown=match["value"]
         ) from None
-
-
-@dataclass(frozen=True)
-class ScenarioPlan:
-    """What one scenario of a config hands the simulator; picklable.
-
-    ``columns`` are the scenario-level values added to every results row (scenario name, K, C,
-    F, preferred_label, fp_rate, assumed_fp_rate, downlink_interval, report_delay).
-    """
-
-    index: int
-    scenario: ScenarioSpec
-    channel: ChannelSpec
-    agents: tuple[AgentSpec, ...]
-    columns: dict[str, Any]
 
 
 # ---- loading ---------------------------------------------------------------------------------

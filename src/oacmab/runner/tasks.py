@@ -1,7 +1,8 @@
 """One Monte Carlo run as a picklable task, and its seed.
 
 A task is ``(scenario_index, run_index)`` plus the simulation inputs; its seed depends only on
-``(root_seed, scenario_index, run_index)``, so a sweep's results do not depend on the executor,
+``(root_seed, seed_index, run_index)`` (``seed_index`` is the scenario index unless the config
+groups scenarios for common random numbers), so a sweep's results do not depend on the executor,
 the number of workers or the order runs finish.
 """
 
@@ -15,7 +16,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import pyarrow as pa
 
-    from oacmab.config import ScenarioPlan
+    from oacmab.sim import ScenarioPlan
 
 
 def run_seed(root_seed: int, scenario_index: int, run_index: int) -> np.random.SeedSequence:
@@ -59,7 +60,7 @@ def execute_task(task: RunTask) -> RunOutput:
         plan.channel,
         plan.agents,
         task.horizon,
-        run_seed(task.root_seed, plan.index, task.run_index),
+        run_seed(task.root_seed, plan.seed_index, task.run_index),
     )
     columns = {**plan.columns, "run": task.run_index}
     return RunOutput(

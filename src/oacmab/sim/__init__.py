@@ -1,6 +1,7 @@
 """Simulation of the lander scenario: true sites, the scientists' channel, one run."""
 
 from .channel import ChannelNoise, Report, downlink_steps, make_reports
+from .plan import ScenarioPlan
 from .scenario import Scenario, sample_scenario
 from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate
 from .specs import AgentSpec, BeliefParams, ChannelSpec, PolicyParams, ScenarioSpec
@@ -15,6 +16,7 @@ __all__ = [
     "PolicyParams",
     "Report",
     "Scenario",
+    "ScenarioPlan",
     "ScenarioSpec",
     "SimResult",
     "agent_seed",
