@@ -2,10 +2,10 @@
 
 Everything here is written the obvious way, in THETA space (dimension ``d = C*F``), with plain
 Python loops over mixands and outcomes, and deliberately does NOT use the logit-space (``z``)
-reduction that the fast core relies on (``shared/notes/math.md``, section 1). It shares no code
+reduction that the fast core relies on (``docs/math.md``, 'Logit-space Laplace'). It shares no code
 with the fast core, so agreement between the two is evidence that both are right.
 
-Conventions (``math.md``):
+Conventions (``docs/math.md``, 'Conventions'):
 
 - ``Theta`` has shape ``(C, F)`` and its flat form is row-major, ``theta[c*F + f] = Theta[c, f]``.
 - Logits ``z = Theta.T @ x`` (shape ``(F,)``), likelihood ``p(o=f | theta; x) = softmax(z)[f]``.
@@ -208,7 +208,7 @@ def efe_loop(
         - sum_o sum_u w_u C_u(o) [log C_u(o) + KL(N(post_u(o)) || N(prior_u))]``
         with ``q(o) = sum_u w_u C_u(o)`` (not renormalised by default), each
         ``(post_u(o), C_u(o))`` from :func:`laplace_theta` and the KL taken in theta space
-        (``math.md`` section 4).
+        (``docs/math.md``, 'Expected free energy').
     """
     w = np.asarray(weights, dtype=np.float64)
     mus = np.asarray(means, dtype=np.float64)
@@ -266,7 +266,7 @@ def efe_monte_carlo_direct(
 
     Draws ``theta`` from the mixture in theta space (``(n_samples, d)``), forms
     ``p = softmax(Theta.T x)`` per draw and returns
-    ``KL(q || p_ev) + E[H(p)]`` with ``q(o) = E[p(o)]`` (``math.md`` section 4).
+    ``KL(q || p_ev) + E[H(p)]`` with ``q(o) = E[p(o)]`` (``docs/math.md``, 'Expected free energy').
     Shapes as in :func:`efe_loop`.
     """
     w = np.asarray(weights, dtype=np.float64)
@@ -294,7 +294,7 @@ def efe_monte_carlo_direct(
 def merge_pair(
     w_i: float, m_i: FloatArray, p_i: FloatArray, w_j: float, m_j: FloatArray, p_j: FloatArray
 ) -> tuple[float, FloatArray, FloatArray]:
-    """Moment-preserving merge of two weighted Gaussians (``math.md`` section 3).
+    """Moment-preserving merge of two weighted Gaussians (``docs/math.md``, 'Mixture reduction').
 
     Means ``(d,)``, covariances ``(d, d)``; returns ``(w, m, P)`` of the merged mixand.
     Two zero-weight mixands merge into a zero-weight copy of mixand ``i``.

@@ -61,7 +61,8 @@ _FORMAT = "oacmab-agent/1"
 
 
 def default_prior(dim: int, mean: float = 0.5, cov_scale: float = 5.0) -> GaussianMixture:
-    r"""The default prior :math:`\mathcal{N}(0.5\,\mathbf{1}, 5 I)` of every site (math.md §5)."""
+    r"""The default prior :math:`\mathcal{N}(0.5\,\mathbf{1}, 5 I)` of every site
+    (docs/math.md, 'Where the paper is silent')."""
     if not np.isfinite(mean):
         raise ValueError(f"prior_mean must be a finite number, got {mean!r}")
     if not np.isfinite(cov_scale) or cov_scale <= 0:

@@ -16,10 +16,15 @@ from .efe import efe_terms_laplace
 class ActiveInference:
     r"""Expected-free-energy option selection.
 
-    selection : "argmin" (the paper) picks :math:`\arg\min_k \mathrm{EFE}(a_k)`; "sample" draws
+    Attributes
+    ----------
+    selection
+        "argmin" (the paper) picks :math:`\arg\min_k \mathrm{EFE}(a_k)`; "sample" draws
         :math:`q(a) \propto \exp(-\gamma\,\mathrm{EFE}(a))` (the authors' companion paper).
-    gamma : :math:`\gamma`, the precision of the "sample" rule (default 30).
-    renormalize : renormalise :math:`q(o)` over o (default False: the paper's eq. qo).
+    gamma
+        :math:`\gamma`, the precision of the "sample" rule (default 30).
+    renormalize
+        renormalise :math:`q(o)` over o (default False: the paper's eq. qo).
     """
 
     selection: Literal["argmin", "sample"] = "argmin"

@@ -1,8 +1,8 @@
 r"""Expected free energy (EFE) of mixture beliefs, Algorithm 2 of the paper.
 
 With :math:`\mathcal{C}_u(o)` the Laplace evidence of mixand u for outcome o and
-:math:`q(o) = \sum_u w_u \mathcal{C}_u(o)` (eq. qo), math.md section 4 gives Algorithm 2 in
-closed form,
+:math:`q(o) = \sum_u w_u \mathcal{C}_u(o)` (eq. qo), docs/math.md ('Expected free energy') gives
+Algorithm 2 in closed form,
 
 .. math::
     \mathrm{EFE}(a) = \underbrace{\sum_o q(o)\log\frac{q(o)}{p_{ev}(o)}}_{\text{risk}}

@@ -24,13 +24,20 @@ REPORT_COLUMNS = ["agent", "site", "step_ref", "step_arrive", "label", "correct"
 class SimResult:
     """Tables of one run.
 
-    steps : one row per (agent, t): agent, t (1..T), arm, label, reward (0/1), regret
+    Attributes
+    ----------
+    steps
+        one row per (agent, t): agent, t (1..T), arm, label, reward (0/1), regret
         (cumulative pseudo-regret, eq. 2), decision_seconds.
-    reports : one row per report delivered to an agent that fuses reports: agent, site,
+    reports
+        one row per report delivered to an agent that fuses reports: agent, site,
         step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA).
-    psi : (K,) true :math:`\\psi_k`.
-    scenario : the sites of the run.
-    beliefs : {agent: {t: the K site beliefs after step t}} for the steps asked for in
+    psi
+        (K,) true :math:`\\psi_k`.
+    scenario
+        the sites of the run.
+    beliefs
+        {agent: {t: the K site beliefs after step t}} for the steps asked for in
         ``record_beliefs`` (empty otherwise).
     """
 

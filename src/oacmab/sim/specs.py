@@ -44,10 +44,16 @@ def _is_real(v: Any) -> bool:
 class ScenarioSpec:
     r"""How the true sites are drawn (Sec. IV-B).
 
-    n_sites : K >= 2. n_context : C >= 1. n_labels : F >= 2.
-    preferred_label : :math:`f_p` in 0..F-1.
-    theta_low, theta_high : :math:`\Theta_k` entries ~ U(theta_low, theta_high) (paper: 0, 1).
-    context_prob : each element of :math:`x_c` and :math:`x_k` is 1 with this probability,
+    Attributes
+    ----------
+    n_sites, n_context, n_labels
+        K >= 2. C >= 1. F >= 2.
+    preferred_label
+        :math:`f_p` in 0..F-1.
+    theta_low, theta_high
+        :math:`\Theta_k` entries ~ U(theta_low, theta_high) (paper: 0, 1).
+    context_prob
+        each element of :math:`x_c` and :math:`x_k` is 1 with this probability,
         else 0 (paper: 0.5, "binary with uniform probability").
     """
 
@@ -89,14 +95,22 @@ class ScenarioSpec:
 
 @dataclass(frozen=True)
 class ChannelSpec:
-    r"""The scientists' channel (Sec. IV-B, math.md §5).
+    r"""The scientists' channel (Sec. IV-B, docs/math.md, 'Where the paper is silent').
 
-    enabled : whether any report is sent.
-    downlink_interval : :math:`\Delta`, the lander downlinks after every :math:`\Delta`-th step.
-    report_delay : :math:`\delta`, reports arrive :math:`\delta` steps after the downlink.
-    fp_rate : the true probability that a report is wrong (then uniform over the F labels).
-    reports_per_visit : reports per downlinked visit (or per site, with report_on = "all").
-    report_on : "visited" (one report per visit in the downlinked window) or "all" (every
+    Attributes
+    ----------
+    enabled
+        whether any report is sent.
+    downlink_interval
+        :math:`\Delta`, the lander downlinks after every :math:`\Delta`-th step.
+    report_delay
+        :math:`\delta`, reports arrive :math:`\delta` steps after the downlink.
+    fp_rate
+        the true probability that a report is wrong (then uniform over the F labels).
+    reports_per_visit
+        reports per downlinked visit (or per site, with report_on = "all").
+    report_on
+        "visited" (one report per visit in the downlinked window) or "all" (every
         site, at every downlink).
     """
 
@@ -137,7 +151,8 @@ class ChannelSpec:
 
 @dataclass(frozen=True)
 class PolicyParams:
-    """Parameters of the policies (defaults: the paper and math.md §5)."""
+    """Parameters of the policies (defaults: the paper and docs/math.md,
+    'Where the paper is silent')."""
 
     epsilon: float = 0.25
     ucb_c: float = 0.8

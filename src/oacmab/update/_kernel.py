@@ -1,4 +1,5 @@
-"""Compiled damped-Newton kernel for the logit-space Laplace approximation (math.md section 1).
+"""Compiled damped-Newton kernel for the logit-space Laplace approximation
+(docs/math.md, 'The Newton kernel').
 
 For each problem ``b`` with logit prior ``N(m0, S0)`` (``F``-dimensional) and observed label
 ``f``, minimise the strictly convex

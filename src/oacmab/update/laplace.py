@@ -2,7 +2,8 @@ r"""Laplace approximation of a Gaussian prior times a softmax likelihood, in log
 
 The likelihood :math:`p(o=f \mid \theta; x) = \mathrm{softmax}(\Theta^T x)_f` sees
 :math:`\theta` only through the logits :math:`z = A\theta`, :math:`A = x^T \otimes I_F`
-(math.md section 1). With a Gaussian prior :math:`\mathcal{N}(\mu, \Sigma)` the logits have prior
+(docs/math.md, 'Logit-space Laplace'). With a Gaussian prior :math:`\mathcal{N}(\mu, \Sigma)`
+the logits have prior
 :math:`\mathcal{N}(m_0, S_0)`, :math:`m_0 = A\mu`, :math:`S_0 = A\Sigma A^T`; the Laplace
 approximation is computed on ``F``-dimensional logits and lifted back exactly:
 
