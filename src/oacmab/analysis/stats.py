@@ -131,3 +131,17 @@ def two_means_split(values: np.ndarray) -> tuple[float, np.ndarray]:
             best, cut = left + right, i
     threshold = 0.5 * (order[cut - 1] + order[cut])
     return float(threshold), x > threshold
+
+
+def best_site_fraction(steps: pd.DataFrame, atol: float = 1e-12) -> pd.DataFrame:
+    """One row per (scenario, agent, run): the fraction of steps spent on the best site.
+
+    A step is on the best site when its regret increment is 0 (``psi* - psi_k``; a tie of two
+    sites' psi has probability 0 under the paper's generators).
+    """
+    s = steps.sort_values(["scenario", "agent", "run", "t"])
+    inc = s.groupby(["scenario", "agent", "run"], sort=False).regret.diff()
+    inc = inc.fillna(s.regret)
+    on_best = (inc.abs() <= atol).astype(float)
+    out = on_best.groupby([s.scenario, s.agent, s.run], sort=True).mean()
+    return out.rename("fraction").reset_index()
