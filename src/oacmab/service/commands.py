@@ -1,0 +1,200 @@
+"""The ``mission`` and ``serve`` subcommands; :func:`register` adds them to a CLI.
+
+Each subcommand sets ``handler`` (``args -> exit status``); user mistakes raise
+:class:`~oacmab.errors.UserError`, which the CLI prints as ``oacmab: error: ...`` (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import UserError
+
+__all__ = ["register"]
+
+_DB_HELP = "database URL: sqlite:///FILE (default engine) or postgresql+psycopg://USER@HOST/DB"
+
+
+def _store(url: str, create: bool = False) -> Any:
+    from .db import schema_revision
+    from .store import Store
+
+    store = Store(url, create=create)
+    if not create and schema_revision(store.engine) is None:
+        raise UserError(f"--db {url}: no mission database there (run `oacmab mission create`)")
+    return store
+
+
+def _create(args: argparse.Namespace) -> int:
+    from .mission import load_mission
+
+    spec = load_mission(args.mission_file)
+    store = _store(args.db, create=True)
+    store.create_mission(spec)
+    print(
+        f"created mission {spec.name!r}: K = {spec.n_sites} sites, F = {spec.n_labels} "
+        f"labels, policy {spec.policy.name}, fusion {spec.fusion.name}"
+    )
+    return 0
+
+
+def _token(args: argparse.Namespace) -> int:
+    store = _store(args.db)
+    token = store.create_token(args.name, args.role, args.user)
+    print(
+        f"token for {args.user} ({args.role}) on mission {args.name!r}; shown once, store it now:"
+    )
+    print(token)
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from .replay import replay
+
+    result = replay(_store(args.db), args.name)
+    print(result.message, file=sys.stdout if result.ok else sys.stderr)
+    return 0 if result.ok else 1
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .replay import export_events
+
+    path = export_events(_store(args.db), args.name, Path(args.out))
+    print(f"wrote {path}")
+    return 0
+
+
+def _token_arg(value: str | None, env: str, what: str) -> str:
+    token = value or os.environ.get(env)
+    if not token:
+        raise UserError(f"a {what} token is needed: --{what}-token or ${env}")
+    return token
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import httpx
+
+    from ..sim.specs import ChannelSpec
+    from .simulate import ApiClient, run_simulation
+
+    try:
+        channel = ChannelSpec(
+            enabled=args.reports_per_visit > 0,
+            downlink_interval=args.downlink_interval,
+            report_delay=args.report_delay,
+            fp_rate=args.fp_rate,
+            reports_per_visit=max(args.reports_per_visit, 1),
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if args.horizon < 1:
+        raise UserError(f"--horizon must be >= 1, got {args.horizon}")
+    robot = ApiClient(args.url, _token_arg(args.robot_token, "OACMAB_ROBOT_TOKEN", "robot"))
+    sci = ApiClient(
+        args.url, _token_arg(args.scientist_token, "OACMAB_SCIENTIST_TOKEN", "scientist")
+    )
+    try:
+        out = run_simulation(
+            robot,
+            sci,
+            args.mission,
+            args.seed,
+            args.horizon,
+            channel,
+            args.theta_low,
+            args.theta_high,
+        )
+    except httpx.TransportError as exc:
+        raise UserError(f"cannot reach {args.url}: {exc}") from None
+    finally:
+        robot.close()
+        sci.close()
+    summary = {
+        "arms": out.arms,
+        "labels": out.labels,
+        "regret": out.regret,
+        "psi": out.psi,
+        "gamma1": out.gamma1,
+    }
+    if args.out:
+        from ..atomic import atomic_write
+
+        atomic_write(args.out, json.dumps(summary))
+    print(f"{args.horizon} steps, {len(out.gamma1)} reports, final regret {out.regret[-1]:.4f}")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from .app import create_app
+
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)  # one request's linear algebra on one core; requests run in parallel
+    except ImportError:  # pragma: no cover
+        pass
+    store = _store(args.db, create=True)
+    print(f"serving {args.db} on http://{args.host}:{args.port}/", flush=True)
+    uvicorn.run(create_app(store), host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add ``mission`` (create, token, replay, export, simulate) and ``serve`` to ``sub``."""
+    mission = sub.add_parser("mission", help="create and operate a mission (service database)")
+    msub = mission.add_subparsers(dest="mission_command", required=True, metavar="COMMAND")
+
+    p = msub.add_parser("create", help="create a mission from a TOML mission file")
+    p.add_argument("mission_file", metavar="MISSION.toml")
+    p.add_argument("--db", required=True, help=_DB_HELP)
+    p.set_defaults(handler=_create)
+
+    p = msub.add_parser("token", help="print a new access token (once, as the last line)")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--role", required=True, choices=["robot", "scientist", "viewer"])
+    p.add_argument("--user", required=True, help="who the token is for (shown in the log)")
+    p.add_argument("--db", required=True, help=_DB_HELP)
+    p.set_defaults(handler=_token)
+
+    p = msub.add_parser("replay", help="recompute the beliefs from the events; exit 0 if equal")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--db", required=True, help=_DB_HELP)
+    p.set_defaults(handler=_replay)
+
+    p = msub.add_parser("export", help="write the events as Parquet (DIR/events.parquet)")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--db", required=True, help=_DB_HELP)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.set_defaults(handler=_export)
+
+    p = msub.add_parser("simulate", help="a simulated lander and scientists over HTTP")
+    p.add_argument("--url", required=True, help="the server, e.g. http://127.0.0.1:8000")
+    p.add_argument("--mission", required=True, metavar="NAME")
+    p.add_argument("--robot-token", help="default: $OACMAB_ROBOT_TOKEN")
+    p.add_argument("--scientist-token", help="default: $OACMAB_SCIENTIST_TOKEN")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=int, default=30, help="T, the number of steps")
+    p.add_argument("--fp-rate", type=float, default=0.2, help="true FP of the reports")
+    p.add_argument("--downlink-interval", type=int, default=4, help="Delta")
+    p.add_argument("--report-delay", type=int, default=2, help="delta")
+    p.add_argument("--reports-per-visit", type=int, default=1, help="0: no reports")
+    p.add_argument("--theta-low", type=float, default=0.0)
+    p.add_argument("--theta-high", type=float, default=1.0)
+    p.add_argument("--out", help="write the run (arms, labels, regret, psi) as JSON")
+    p.set_defaults(handler=_simulate)
+
+    p = sub.add_parser("serve", help="serve the missions of a database (API and web page)")
+    p.add_argument("--db", required=True, help=_DB_HELP)
+    p.add_argument("--host", default="127.0.0.1", help="default 127.0.0.1 (this machine only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument(
+        "--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"]
+    )
+    p.set_defaults(handler=_serve)

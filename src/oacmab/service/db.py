@@ -1,0 +1,100 @@
+"""Database engines and migrations: SQLite (WAL) by default, PostgreSQL (psycopg 3) by URL.
+
+Writes on one mission are applied one at a time: the writing transaction locks the mission's
+row (``SELECT ... FOR UPDATE`` on PostgreSQL); SQLite has no row locks, so a writing
+transaction there starts with ``BEGIN IMMEDIATE`` (one writer for the whole file, readers
+unaffected in WAL mode). ``synchronous=FULL``: a committed event survives a power loss.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from typing import Any
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import ArgumentError, OperationalError
+from sqlalchemy.pool import NullPool
+
+from ..errors import StorageError, UserError
+
+__all__ = ["check_url", "head_revision", "make_engine", "migrate", "schema_revision"]
+
+
+def check_url(url: str) -> str:
+    """The URL if it names a supported database, else a :class:`UserError` saying why."""
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise UserError(
+            f"--db {url!r}: not a database URL (sqlite:///FILE or "
+            "postgresql+psycopg://USER@HOST/DB)"
+        ) from None
+    if u.get_backend_name() not in ("sqlite", "postgresql"):
+        raise UserError(f"--db {url!r}: only sqlite and postgresql are supported")
+    if u.get_backend_name() == "postgresql" and u.get_driver_name() not in ("psycopg", "psycopg2"):
+        raise UserError(f"--db {url!r}: use the psycopg 3 driver (postgresql+psycopg://...)")
+    if u.get_backend_name() == "sqlite" and not u.database:
+        raise UserError(f"--db {url!r}: give a file, e.g. sqlite:///mission.db")
+    return url
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url``; connections started with ``immediate=True`` execution option
+    take SQLite's write lock at BEGIN."""
+    check_url(url)
+    u = make_url(url)
+    if u.get_backend_name() == "sqlite":
+        engine = create_engine(
+            url, connect_args={"check_same_thread": False, "timeout": 60}, poolclass=NullPool
+        )
+
+        @event.listens_for(engine, "connect")
+        def _connect(dbapi_conn: Any, _rec: Any) -> None:
+            dbapi_conn.isolation_level = None  # we emit BEGIN ourselves
+            cur = dbapi_conn.cursor()
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA synchronous=FULL")
+            cur.execute("PRAGMA busy_timeout=60000")
+            cur.execute("PRAGMA foreign_keys=ON")
+            cur.close()
+
+        @event.listens_for(engine, "begin")
+        def _begin(conn: Any) -> None:
+            immediate = conn.get_execution_options().get("immediate", False)
+            conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+        return engine
+    return create_engine(url, pool_size=8, max_overflow=16, pool_pre_ping=True)
+
+
+def _config() -> Config:
+    cfg = Config()
+    cfg.set_main_option("script_location", str(files("oacmab.service") / "migrations"))
+    return cfg
+
+
+def head_revision() -> str:
+    head = ScriptDirectory.from_config(_config()).get_current_head()
+    assert head is not None
+    return head
+
+
+def schema_revision(engine: Engine) -> str | None:
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def migrate(engine: Engine) -> None:
+    """Bring the schema to the newest migration (idempotent)."""
+    cfg = _config()
+    try:
+        with engine.begin() as conn:
+            cfg.attributes["connection"] = conn
+            command.upgrade(cfg, "head")
+    except OperationalError as exc:
+        raise StorageError(0, f"cannot open database {engine.url!r}: {exc.orig}") from None

@@ -1,0 +1,81 @@
+"""The database tables (SQLAlchemy 2). The schema is created by the Alembic migrations in
+``migrations/``; these classes must match them (a test compares the two).
+
+- ``missions``: one row per mission; ``spec`` is the validated mission (JSON); ``n_events``,
+  ``n_decisions`` and ``chain`` (a running digest of every event's state digest) are the
+  served state's counters, updated in the transaction that appends the event.
+- ``tokens``: access tokens, stored as sha256 hex of the token (never the token).
+- ``events``: the append-only log; ``seq`` is the mission's event number (1, 2, ...), unique
+  per mission, so a lost lock could never apply an event twice silently.
+- ``idempotency``: for every POST answered with a 2xx: its key, the hash of its request and
+  the answer, committed with the event.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import (
+    Boolean,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+__all__ = ["Base", "Event", "Idempotency", "Mission", "Token"]
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Mission(Base):
+    __tablename__ = "missions"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
+    spec: Mapped[str] = mapped_column(Text, nullable=False)
+    created: Mapped[float] = mapped_column(Float, nullable=False)
+    n_events: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    n_decisions: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    chain: Mapped[str] = mapped_column(String(64), nullable=False, default="")
+
+
+class Token(Base):
+    __tablename__ = "tokens"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id"), nullable=False)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
+    role: Mapped[str] = mapped_column(String(16), nullable=False)
+    user: Mapped[str] = mapped_column(String(64), nullable=False)
+    created: Mapped[float] = mapped_column(Float, nullable=False)
+
+
+class Event(Base):
+    __tablename__ = "events"
+    __table_args__ = (UniqueConstraint("mission_id", "seq", name="uq_events_mission_seq"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id"), nullable=False)
+    seq: Mapped[int] = mapped_column(Integer, nullable=False)
+    kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    site: Mapped[int] = mapped_column(Integer, nullable=False)
+    label: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    negative: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False)
+    user: Mapped[str] = mapped_column(String(64), nullable=False)
+    time: Mapped[float] = mapped_column(Float, nullable=False)
+    step: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    scores: Mapped[str | None] = mapped_column(Text, nullable=True)
+    gamma1: Mapped[float | None] = mapped_column(Float, nullable=True)
+    digest: Mapped[str] = mapped_column(String(64), nullable=False)
+
+
+class Idempotency(Base):
+    __tablename__ = "idempotency"
+    __table_args__ = (UniqueConstraint("mission_id", "key", name="uq_idempotency_mission_key"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id"), nullable=False)
+    key: Mapped[str] = mapped_column(String(200), nullable=False)
+    request_hash: Mapped[str] = mapped_column(String(64), nullable=False)
+    status: Mapped[int] = mapped_column(Integer, nullable=False)
+    response: Mapped[str] = mapped_column(Text, nullable=False)

@@ -1,0 +1,139 @@
+r"""A simulated lander and simulated scientists talking to a running server over HTTP.
+
+The draws are those of :func:`oacmab.sim.simulate` for the same seed (common random numbers),
+so a mission run through the API gives the same sites and regret as the in-process simulator:
+
+- the true :math:`\Theta_k` are the first draw of ``sample_scenario``: uniform on
+  ``[theta_low, theta_high]`` of shape (K, C, F) from the child seed ``(seed, 0)``; the
+  contexts are the mission's (``x_common``, ``x_site``);
+- the lander's reading of step t is the inverse-CDF draw of the site's true label
+  distribution with the t-th uniform of child seed ``(seed, 1)``;
+- the scientists' channel (Delta, delta, FP) is :mod:`oacmab.sim.channel` with the noise of
+  child seed ``(seed, 2)``: the same reports, at the same steps (end of step, before the next
+  decision).
+
+The decisions come from the server (step t uses ``default_rng([mission seed, t])``); for a
+policy whose decision does not use randomness (active inference with ``argmin``, the
+default) they equal the in-process ones. Every request carries an Idempotency-Key and is
+retried on connection errors and 5xx answers, so a flaky link never counts a reading twice.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+import numpy as np
+
+from ..errors import UserError
+from ..sim.channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
+from ..sim.scenario import Scenario
+from ..sim.specs import ChannelSpec
+
+__all__ = ["ApiClient", "SimOutcome", "child_seed", "run_simulation"]
+
+
+def child_seed(seed: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
+    """The simulator's child seeds: depend only on ``seed`` and ``key``."""
+    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, *key))
+
+
+class ApiClient:
+    """A small JSON client with retries under one Idempotency-Key per logical request."""
+
+    def __init__(self, url: str, token: str, retries: int = 20, timeout: float = 30.0) -> None:
+        self.http = httpx.Client(
+            base_url=url.rstrip("/"), timeout=timeout, headers={"Authorization": f"Bearer {token}"}
+        )
+        self.retries = retries
+
+    def close(self) -> None:
+        self.http.close()
+
+    def request(self, method: str, path: str, json: Any = None, key: str | None = None) -> Any:
+        headers = {"Idempotency-Key": key} if key else {}
+        for attempt in range(self.retries + 1):
+            try:
+                r = self.http.request(method, path, json=json, headers=headers)
+            except httpx.TransportError:
+                if attempt == self.retries:
+                    raise
+                time.sleep(min(0.05 * 2**attempt, 1.0))
+                continue
+            if r.status_code >= 500 and attempt < self.retries:
+                time.sleep(min(0.05 * 2**attempt, 1.0))
+                continue
+            if r.status_code >= 400:
+                raise UserError(f"{method} {path}: {r.status_code} {r.text}")
+            return r.json()
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
+@dataclass
+class SimOutcome:
+    arms: list[int]
+    labels: list[int]
+    regret: list[float]
+    psi: list[float]
+    gamma1: list[float | None] = field(default_factory=list)
+
+
+def run_simulation(
+    robot: ApiClient,
+    scientist: ApiClient,
+    mission: str,
+    seed: int,
+    horizon: int,
+    channel: ChannelSpec,
+    theta_low: float = 0.0,
+    theta_high: float = 1.0,
+) -> SimOutcome:
+    """Run ``horizon`` steps of mission ``mission`` through the API (see the module doc)."""
+    info = robot.request("GET", f"/api/missions/{mission}")
+    xc = np.asarray(info["x_common"], dtype=float)
+    xs = np.asarray(info["x_site"], dtype=float)
+    n_sites, n_ctx, n_labels = xs.shape[0], xc.shape[0], len(info["labels"])
+    ss = np.random.SeedSequence(seed)
+    theta = np.random.default_rng(child_seed(ss, 0)).uniform(
+        theta_low, theta_high, size=(n_sites, n_ctx, n_labels)
+    )
+    sites = Scenario(theta, xc, xs, int(info["preferred_label"]))
+    u_outcome = np.random.default_rng(child_seed(ss, 1)).random(horizon + 1)
+    noise = ChannelNoise.draw(
+        np.random.default_rng(child_seed(ss, 2)), horizon, n_sites, channel.reports_per_visit
+    )
+    probs, psi = sites.label_probs, sites.psi
+    downlinks = set(downlink_steps(channel, horizon))
+    run = uuid.uuid4().hex[:12]
+    out = SimOutcome([], [], [], [float(p) for p in psi])
+    visits: dict[int, int] = {}
+    pending: dict[int, list[Report]] = {}
+    regret = 0.0
+    base = f"/api/missions/{mission}"
+    for t in range(1, horizon + 1):
+        d = robot.request("POST", f"{base}/decisions", key=f"{run}-d{t}")
+        site = int(d["site"])
+        label = draw_label(probs[site], u_outcome[t])
+        robot.request(
+            "POST", f"{base}/observations", {"site": site, "label": label}, key=f"{run}-o{t}"
+        )
+        out.arms.append(site)
+        out.labels.append(label)
+        regret += float(psi.max() - psi[site])
+        out.regret.append(regret)
+        visits[t] = site
+        if t in downlinks:
+            for rep in make_reports(channel, sites, noise, visits, t):
+                pending.setdefault(rep.step_arrive, []).append(rep)
+        for j, rep in enumerate(pending.pop(t, [])):
+            r = scientist.request(
+                "POST",
+                f"{base}/reports",
+                {"site": rep.site, "label": rep.label},
+                key=f"{run}-r{t}-{j}",
+            )
+            out.gamma1.append(r["gamma1"])
+    return out
