@@ -3,7 +3,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo test lint bench docs clean
 
 $(BIN)/.installed: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,15 @@ lint: venv
 
 bench: venv
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python benchmarks/decision.py
+
+# The API pages import every package, so the docs venv gets all extras (a missing one is only
+# a pip warning) plus the doc tools; -E rebuilds from scratch so every warning is shown.
+$(BIN)/.docs-installed: $(BIN)/.installed
+	$(BIN)/python -m pip install --quiet -e ".[docs,all,serve]"
+	@touch $@
+
+docs: $(BIN)/.docs-installed
+	$(BIN)/python -m sphinx -E -b html -W --keep-going docs docs/_build/html
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info src/*.egg-info
