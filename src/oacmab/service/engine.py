@@ -14,38 +14,71 @@ depends only on the mission seed, the step and the beliefs, and a replay reprodu
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy.special import softmax
 
-from ..agent import POLICIES, Agent, default_prior
+from ..agent import Agent
 from ..mixture import GaussianMixture
-from ..policy import ActiveInference
-from ..policy.counting import empirical_means
 from .mission import MissionSpec
 
 __all__ = ["MissionState", "build_agent", "decide", "decision_rng", "psi_summary"]
 
 
 def build_agent(spec: MissionSpec) -> Agent:
-    """The library agent of a mission, with every site at its prior."""
+    """The library agent of a mission, with every site at its prior.
+
+    Works with the component API (``Agent(..., policy=..., fusion=PSDA(fp_rate), reducer=
+    Runnalls(max_components), prior=IsotropicPrior(...), preference=Preference(...))``) and
+    with the older string-typed one.
+    """
     contexts = np.asarray(spec.contexts, dtype=float)
-    policy = POLICIES[spec.policy.name](**spec.policy.params)
+    policy_mod: Any = importlib.import_module("oacmab.policy")
+    if hasattr(Agent, "decide"):
+        fusion_mod: Any = importlib.import_module("oacmab.fusion")
+        reduction_mod: Any = importlib.import_module("oacmab.reduction")
+        settings: Any = importlib.import_module("oacmab.agent.settings")
+        fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
+        return Agent(
+            contexts,
+            spec.n_labels,
+            spec.preferred_index,
+            policy=policy_mod.POLICIES.create(spec.policy.name, **spec.policy.params),
+            fusion=fusion_mod.FUSIONS.create(spec.fusion.name, **fusion_params),
+            reducer=reduction_mod.REDUCERS.create(
+                spec.reduction.name, max_components=spec.reduction.max_components
+            ),
+            prior=settings.IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
+            preference=settings.Preference(epsilon=spec.preference_epsilon),
+        )
+    agent_mod: Any = importlib.import_module("oacmab.agent")
+    policy = agent_mod.POLICIES[spec.policy.name](**spec.policy.params)
     dim = spec.n_context * spec.n_labels
-    return Agent(
-        contexts,
-        spec.n_labels,
-        spec.preferred_index,
-        policy,
-        fusion=spec.fusion.name,
-        fp_rate=spec.fusion.fp_rate,
-        prior=default_prior(dim, spec.prior.mean, spec.prior.cov_scale),
-        reduction=spec.reduction.name,
-        max_components=spec.reduction.max_components,
-        preference_epsilon=spec.preference_epsilon,
+    make: Any = Agent
+    return cast(
+        Agent,
+        make(
+            contexts,
+            spec.n_labels,
+            spec.preferred_index,
+            policy,
+            fusion=spec.fusion.name,
+            fp_rate=spec.fusion.fp_rate,
+            prior=agent_mod.default_prior(dim, spec.prior.mean, spec.prior.cov_scale),
+            reduction=spec.reduction.name,
+            max_components=spec.reduction.max_components,
+            preference_epsilon=spec.preference_epsilon,
+        ),
     )
+
+
+def gamma1_of(result: Any) -> float | None:
+    """PSDA's gamma1 from what ``Agent.report`` returns (an info record, or the float)."""
+    g = getattr(result, "gamma1", result)
+    return None if g is None else float(g)
 
 
 def decision_rng(seed: int, step: int) -> np.random.Generator:
@@ -63,16 +96,18 @@ def decide(agent: Agent, rng: np.random.Generator) -> tuple[int, np.ndarray]:
     if hasattr(agent, "decide"):  # the component API (architecture issue)
         d = agent.decide(rng)
         return int(d.site), np.asarray(d.scores, dtype=float)
-    policy = agent.policy
-    view = agent.view()
-    if isinstance(policy, ActiveInference):
+    policy: Any = agent.policy
+    view: Any = agent.view()
+    if policy.name == "aif":
         efe = np.asarray(policy.efe(view), dtype=float)
         if policy.selection == "argmin":
             return int(np.argmin(efe)), efe
         return int(rng.choice(efe.shape[0], p=softmax(-policy.gamma * efe))), efe
     site = agent.select(rng)
     if policy.name in ("ucb", "egreedy", "softmax"):
-        return site, np.asarray(empirical_means(view), dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            means = np.where(view.counts > 0, view.successes / view.counts, 0.0)
+        return site, np.asarray(means, dtype=float)
     return site, np.full(agent.n_sites, np.nan)
 
 
@@ -166,7 +201,7 @@ class MissionState:
         return self._advance(self._site_digest(site))
 
     def report(self, site: int, label: int) -> tuple[float | None, str]:
-        gamma1 = self.agent.report(site, label)
+        gamma1 = gamma1_of(self.agent.report(site, label))
         self.reports[site] += 1
         return gamma1, self._advance(_digest(gamma1, self._site_digest(site)))
 
