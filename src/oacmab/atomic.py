@@ -22,7 +22,14 @@ from typing import IO
 
 from .errors import StorageError
 
-__all__ = ["TMP_PREFIX", "atomic_directory", "atomic_write", "fsync_dir", "umask"]
+__all__ = [
+    "TMP_PREFIX",
+    "atomic_directory",
+    "atomic_write",
+    "fsync_dir",
+    "storage_error",
+    "umask",
+]
 
 #: Prefix of every temporary file or directory these helpers create.
 TMP_PREFIX = ".tmp-"
@@ -50,9 +57,13 @@ def fsync_dir(path: str | os.PathLike[str]) -> None:
         os.close(fd)
 
 
-def _storage_error(exc: OSError, path: Path, what: str) -> StorageError:
+def storage_error(exc: OSError, path: str | os.PathLike[str], what: str) -> StorageError:
+    """``exc`` as a :class:`StorageError` "cannot <what> <path>: <reason>" (one line; its
+    ``errno`` is that of ``exc``)."""
     reason = exc.strerror or str(exc)
-    return StorageError(exc.errno or 0, f"cannot {what} {path}: {reason}")
+    error = StorageError(f"cannot {what} {path}: {reason}")
+    error.errno = exc.errno  # not .filename: OSError.__str__ would then drop the message
+    return error
 
 
 def atomic_write(
@@ -68,7 +79,7 @@ def atomic_write(
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{final.name}-", dir=parent)
     except OSError as exc:
-        raise _storage_error(exc, final, "write") from exc
+        raise storage_error(exc, final, "write") from exc
     tmp = Path(tmp_name)
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -85,7 +96,7 @@ def atomic_write(
         fsync_dir(parent)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise _storage_error(exc, final, "write") from exc
+        raise storage_error(exc, final, "write") from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -96,9 +107,9 @@ def atomic_write(
 def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Fill a directory that appears at ``path`` whole, or not at all.
 
-    Yields a temporary directory beside ``path``; write the files into it. On a clean exit every file in it is
-    fsynced, the directory is renamed to ``path`` (which must not exist) and the parent
-    fsynced. On an error the temporary is removed and ``path`` is untouched.
+    Yields a temporary directory beside ``path``; write the files into it. On a clean exit
+    every file in it is fsynced, the directory is renamed to ``path`` (which must not exist)
+    and the parent fsynced. On an error the temporary is removed and ``path`` is untouched.
     """
     final = Path(path)
     parent = final.parent
@@ -106,7 +117,7 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{final.name}-", dir=parent))
         os.chmod(tmp, 0o777 & ~umask())  # mkdtemp makes 0700; follow the umask like mkdir()
     except OSError as exc:
-        raise _storage_error(exc, final, "create") from exc
+        raise storage_error(exc, final, "create") from exc
     try:
         yield tmp
         for child in tmp.iterdir():
@@ -118,7 +129,7 @@ def atomic_directory(path: str | os.PathLike[str]) -> Iterator[Path]:
         fsync_dir(parent)
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise _storage_error(exc, final, "write") from exc
+        raise storage_error(exc, final, "write") from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -10,7 +10,16 @@ from .executors import (
     default_workers,
     make_executor,
 )
-from .sweep import SweepError, SweepReport, manifest_for, plan_tasks, run_sweep
+from .resources import MemoryLimitError, estimate_peak_memory
+from .sweep import (
+    SweepError,
+    SweepReport,
+    adopt,
+    iter_tasks,
+    manifest_for,
+    plan_tasks,
+    run_sweep,
+)
 from .tasks import RunOutput, RunTask, execute_task, run_seed
 
 __all__ = [
@@ -19,13 +28,17 @@ __all__ = [
     "ExecutorError",
     "InProcessExecutor",
     "LocalExecutor",
+    "MemoryLimitError",
     "RunOutput",
     "RunTask",
     "SweepError",
     "SweepReport",
     "TaskError",
+    "adopt",
     "default_workers",
+    "estimate_peak_memory",
     "execute_task",
+    "iter_tasks",
     "make_executor",
     "manifest_for",
     "plan_tasks",

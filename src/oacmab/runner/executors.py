@@ -134,6 +134,7 @@ class LocalExecutor:
         self.workers = workers
         self.start_method = start_method
         self._pool: cf.ProcessPoolExecutor | None = None
+        self._before: set[multiprocessing.process.BaseProcess] = set()
         self._saved_env: dict[str, str | None] = {}
 
     def __enter__(self) -> LocalExecutor:
@@ -149,6 +150,9 @@ class LocalExecutor:
         # Start every worker now, with SIGINT ignored: a child inherits that disposition from
         # its first instruction, so a Ctrl-C while it is still importing cannot hit it (the
         # initializer keeps it ignored). Each submit spawns one process while none is idle.
+        # The worker processes are the children that appear from now on (public API:
+        # multiprocessing.active_children), stopped at once on an interrupt.
+        self._before = set(multiprocessing.active_children())
         with _sigint_ignored():
             for _ in range(self.workers):
                 self._pool.submit(os.getpid)
@@ -165,18 +169,18 @@ class LocalExecutor:
             if exc_type is None:
                 pool.shutdown(wait=True)
             else:
-                # Interrupted or failed: stop at once. Private attributes, read defensively:
-                # terminate the workers, reap them, and wait for the pool's manager thread to
-                # wind down (else its teardown races the interpreter's exit hook).
-                processes = list((getattr(pool, "_processes", None) or {}).values())
-                manager = getattr(pool, "_executor_manager_thread", None)
+                # Interrupted or failed: stop at once. Cancel what has not started, terminate
+                # the workers and reap them; the second shutdown then joins the pool's manager
+                # thread, which winds down once it sees its workers gone (else its teardown
+                # races the interpreter's exit hook).
+                workers = [p for p in multiprocessing.active_children() if p not in self._before]
                 pool.shutdown(wait=False, cancel_futures=True)
-                for proc in processes:
+                for proc in workers:
                     proc.terminate()
-                for proc in processes:
+                for proc in workers:
                     proc.join(timeout=5)
-                if manager is not None:
-                    manager.join(timeout=5)
+                pool.shutdown(wait=True)
+        self._before = set()
         for var, value in self._saved_env.items():
             if value is None:
                 os.environ.pop(var, None)

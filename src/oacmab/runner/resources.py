@@ -1,0 +1,149 @@
+"""A sweep's peak memory, estimated before it starts, and the limit it must stay under.
+
+The estimate is deliberately simple and on the high side; it counts, per worker process, the
+interpreter with its imports, every agent's K beliefs at twice ``max_components`` mixands
+(PSDA doubles a belief before it is reduced) of d x d covariances (d = C F) with the Laplace
+solver's workspace, and the per-run tables (horizon x agents steps rows, as many reports rows
+at most) in their pandas and Arrow copies; in the main process the tables of the runs in
+flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from typing import Any
+
+from ..errors import UserError
+
+#: Resident size of one Python process with numpy, scipy, numba (compiled kernels), pandas and
+#: pyarrow imported, measured on Linux (~190 MB), rounded up.
+PROCESS_BYTES = 256 * 2**20
+#: Bytes per row of a results table (about 17 columns, strings included), counted 3 times
+#: (the simulator's frame, the Arrow table, Parquet encoding buffers).
+ROW_BYTES = 3 * 200
+#: Covariance-sized arrays per mixand: the covariance, its Cholesky factor and inverse, and
+#: the Laplace solver's Hessian and workspace.
+MATRICES_PER_MIXAND = 6
+#: The default limit: this fraction of the machine's physical memory.
+DEFAULT_MEMORY_FRACTION = 0.5
+
+
+class MemoryLimitError(UserError):
+    """A sweep whose estimated peak memory is above the limit; one line."""
+
+
+def _find(obj: Any, name: str, default: int, depth: int = 3) -> int:
+    """The first attribute ``name`` of ``obj`` or of its dataclass fields (nested)."""
+    value = getattr(obj, name, None)
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if depth and dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            found = _find(getattr(obj, f.name), name, -1, depth - 1)
+            if found >= 0:
+                return found
+    return default
+
+
+def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
+    """(worker bytes, table bytes) of one run of scenario ``plan``."""
+    scenario = plan.scenario
+    k = int(_find(scenario, "n_sites", 2))
+    c = int(_find(scenario, "n_context", 1))
+    f = int(_find(scenario, "n_labels", 2))
+    d = c * f
+    beliefs = 0
+    for agent in plan.agents:
+        mixands = 2 * max(1, _find(agent, "max_components", 10))
+        beliefs += k * mixands * (MATRICES_PER_MIXAND * d * d + 4 * d) * 8
+    rows = 2 * horizon * len(plan.agents)  # steps plus at most as many reports
+    tables = rows * ROW_BYTES
+    return beliefs + tables, tables
+
+
+def estimate_peak_memory(config: Any, workers: int) -> int:
+    """Estimated peak resident bytes of a sweep of ``config`` on ``workers`` processes."""
+    worst_worker = 0
+    worst_tables = 0
+    for s in range(len(config.scenarios)):
+        worker, tables = run_bytes(config.plan(s), int(config.horizon))
+        worst_worker = max(worst_worker, worker)
+        worst_tables = max(worst_tables, tables)
+    in_flight = 2 * workers
+    main = PROCESS_BYTES + in_flight * worst_tables
+    if workers <= 1:  # in-process: one process does both
+        return main + worst_worker
+    return main + workers * (PROCESS_BYTES + worst_worker)
+
+
+def physical_memory() -> int | None:
+    """Total physical memory in bytes (``os.sysconf``), or None where unknown."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return None
+
+
+def default_memory_limit() -> int | None:
+    """:data:`DEFAULT_MEMORY_FRACTION` of the physical memory (None where unknown)."""
+    total = physical_memory()
+    return None if total is None else int(total * DEFAULT_MEMORY_FRACTION)
+
+
+_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def parse_memory(text: str) -> int | None:
+    """``'8G'``, ``'500M'``, ``'123456'`` (bytes), ``'40%'`` (of physical memory) or
+    ``'none'`` (no limit) -> bytes or None."""
+    raw = text.strip().upper()
+    if raw == "NONE":
+        return None
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)\s*(%|[KMGT]?)I?B?", raw)
+    if match is None:
+        raise ValueError(
+            f"--max-memory {text!r}: must be bytes with an optional unit (e.g. 8G, 500M), "
+            "a percentage of the machine's memory (e.g. 40%), or 'none'"
+        )
+    number, unit = float(match[1]), match[2]
+    if unit == "%":
+        total = physical_memory()
+        if total is None:  # pragma: no cover - not POSIX
+            raise ValueError("--max-memory as a percentage needs os.sysconf (POSIX)")
+        return int(total * number / 100)
+    return int(number * _UNITS[unit])
+
+
+def format_bytes(n: float) -> str:
+    """``1.5 GiB`` and the like."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024:
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def check_memory(config: Any, workers: int, limit: int | None) -> int:
+    """Raise :class:`MemoryLimitError` if the estimate is above ``limit``; return it."""
+    estimate = estimate_peak_memory(config, workers)
+    if limit is not None and estimate > limit:
+        raise MemoryLimitError(
+            f"this sweep needs an estimated {format_bytes(estimate)} of memory on {workers} "
+            f"worker(s), above the limit of {format_bytes(limit)}; use fewer workers (--workers), "
+            "a smaller n_context / n_labels / max_components, or raise --max-memory"
+        )
+    return estimate
+
+
+__all__ = [
+    "DEFAULT_MEMORY_FRACTION",
+    "MemoryLimitError",
+    "check_memory",
+    "default_memory_limit",
+    "estimate_peak_memory",
+    "format_bytes",
+    "parse_memory",
+    "physical_memory",
+]
