@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from oacmab.sim import AgentSpec, BeliefParams, ChannelSpec, Scenario, simulate
+from oacmab.agent import IsotropicPrior
+from oacmab.sim import AgentSpec, ChannelSpec, Scenario, simulate
 
 
 def main() -> None:
@@ -23,8 +24,10 @@ def main() -> None:
     sites = Scenario.from_arrays(theta, x_common, x_site, preferred_label=0)
     print("true psi per site:", np.round(sites.psi, 3), "best:", sites.best_site)
 
-    beliefs = BeliefParams(prior_mean=0.0, prior_cov_scale=2.0, assumed_fp_rate=0.3)
-    agents = [AgentSpec.parse(a, belief_params=beliefs) for a in ("aif/psda", "ts/psda")]
+    prior = IsotropicPrior(mean=0.0, cov_scale=2.0)  # N(0, 2 I) for every site
+    agents = [
+        AgentSpec.parse(a, prior=prior, assumed_fp_rate=0.3) for a in ("aif/psda", "ts/psda")
+    ]
     channel = ChannelSpec(fp_rate=0.2, downlink_interval=4, report_delay=2)
     finals = {a.name: [] for a in agents}
     for run in range(5):

@@ -9,6 +9,8 @@ import pytest
 
 from oacmab import GaussianMixture, naive_update, psda_update
 from oacmab.agent import Agent
+from oacmab.fusion import PSDA, NoFusion
+from oacmab.reduction import Runnalls
 from oacmab.policy import (
     UCB1,
     ActiveInference,
@@ -44,11 +46,12 @@ def _drive(agent: Agent, rng: np.random.Generator, probs: np.ndarray, steps: int
 )
 def test_save_load_round_trip_gives_identical_decisions(policy, tmp_path: Path) -> None:
     sc = sample_scenario(np.random.default_rng(1), ScenarioSpec(4, 2, 3))
-    agent = Agent(sc.contexts, 3, 0, policy, fusion="psda", fp_rate=0.3, max_components=4)
+    agent = Agent(sc.contexts, 3, 0, policy, fusion=PSDA(fp_rate=0.3), reducer=Runnalls(4))
     _drive(agent, np.random.default_rng(2), sc.label_probs, 25)
     assert max(b.n_components for b in agent.beliefs) > 1
     path = agent.save(tmp_path / "agent.npz")
     loaded = Agent.load(path)
+    assert (loaded.policy, loaded.fusion, loaded.reducer) == (policy, PSDA(0.3), Runnalls(4))
     for a, b in zip(agent.beliefs, loaded.beliefs, strict=True):
         assert a == b  # bit for bit
     np.testing.assert_array_equal(agent.counts, loaded.counts)
@@ -62,14 +65,14 @@ def test_save_load_round_trip_gives_identical_decisions(policy, tmp_path: Path) 
 
 def test_observe_and_report_use_the_core_updates() -> None:
     contexts = np.array([[1.0, 0.0], [1.0, 1.0]])
-    agent = Agent(contexts, 3, 1, ThompsonSampling(), fusion="psda", fp_rate=0.25)
+    agent = Agent(contexts, 3, 1, ThompsonSampling(), fusion=PSDA(fp_rate=0.25))
     prior = agent.beliefs[1]
     agent.observe(1, 2)
     np.testing.assert_array_equal(agent.beliefs[1].means, naive_update(prior, contexts[1], 2).means)
     before = agent.beliefs[0]
-    gamma1 = agent.report(0, 1)
+    info = agent.report(0, 1)
     expected, gamma = psda_update(before, contexts[0], 1, 0.25)
-    assert gamma1 == pytest.approx(gamma[1])
+    assert info.gamma1 == pytest.approx(gamma[1]) and info.weight == info.gamma1
     np.testing.assert_array_equal(agent.beliefs[0].weights, expected.weights)
     # counts: one own reading at site 1, gamma1 of a report (of f_p) at site 0
     np.testing.assert_allclose(agent.counts, [gamma[1], 1.0])
@@ -78,9 +81,7 @@ def test_observe_and_report_use_the_core_updates() -> None:
 
 def test_reduction_threshold_is_respected() -> None:
     rng = np.random.default_rng(0)
-    agent = Agent(
-        np.ones((2, 2)), 3, 0, ThompsonSampling(), fusion="psda", fp_rate=0.5, max_components=5
-    )
+    agent = Agent(np.ones((2, 2)), 3, 0, ThompsonSampling(), fusion=PSDA(0.5), reducer=Runnalls(5))
     for _ in range(30):
         agent.report(0, int(rng.integers(3)))
     assert agent.beliefs[0].n_components == 5
@@ -88,9 +89,10 @@ def test_reduction_threshold_is_respected() -> None:
 
 
 def test_fusion_none_ignores_reports() -> None:
-    agent = Agent(np.ones((2, 2)), 3, 0, UCB1(), fusion="none")
+    agent = Agent(np.ones((2, 2)), 3, 0, UCB1(), fusion=NoFusion())
     prior = agent.beliefs
-    assert agent.report(0, 1) is None
+    info = agent.report(0, 1)
+    assert info.gamma1 is None and info.weight == 0.0
     assert agent.beliefs is prior and agent.counts.sum() == 0
 
 
@@ -105,17 +107,20 @@ def test_aif_prefers_an_unexplored_informative_site_over_a_known_bad_one() -> No
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "match"),
+    ("make", "error", "match"),
     [
-        (dict(fusion="bogus"), "fusion"),
-        (dict(fp_rate=1.5), "fp_rate"),
-        (dict(reduction="kmeans"), "reduction"),
-        (dict(max_components=0), "max_components"),
+        (lambda: Agent(np.ones((2, 2)), 3, 0, UCB1(), fusion="psda"), TypeError, "PSDA"),
+        (lambda: PSDA(fp_rate=1.5), ValueError, r"fp_rate = 1\.5: must be in \[0, 1\]"),
+        (lambda: Agent(np.ones((2, 2)), 3, 0, UCB1(), reducer="kmeans"), TypeError, "reducer"),
+        (lambda: Runnalls(max_components=0), ValueError, "max_components = 0: must be >= 1"),
+        (lambda: Agent(np.ones((2, 2)), 3, 0, policy="aif"), TypeError, "policy"),
+        (lambda: UCB1(c=-1.0), ValueError, "c = -1.0"),
+        (lambda: ActiveInference(selection="max"), ValueError, "selection"),
     ],
 )
-def test_agent_rejects_bad_options(kwargs: dict, match: str) -> None:
-    with pytest.raises(ValueError, match=match):
-        Agent(np.ones((2, 2)), 3, 0, UCB1(), **kwargs)
+def test_agent_rejects_bad_options(make, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        make()
 
 
 def test_agent_rejects_bad_site_and_label() -> None:
@@ -155,3 +160,22 @@ def test_thompson_psi_draws_follow_the_belief() -> None:
     thetas = mix.sample(rng, 4000)
     direct = np.array([softmax(th.reshape(n_ctx, n_labels).T @ x)[1] for th in thetas])
     assert ks_2samp(draws, direct).pvalue > 1e-3
+
+
+@pytest.mark.parametrize(
+    "policy",
+    [ActiveInference(), ThompsonSampling(), UCB1(), EpsilonGreedy(), SoftmaxExploration()],
+)
+def test_decide_returns_the_scores_the_site_was_chosen_by(policy) -> None:
+    """Every policy shows its numbers: the chosen site is the best score where the rule is
+    greedy, and decide() draws from the generator exactly as select() does."""
+    sc = sample_scenario(np.random.default_rng(5), ScenarioSpec(4, 2, 3))
+    agent = Agent(sc.contexts, 3, 0, policy, fusion=PSDA(0.2))
+    _drive(agent, np.random.default_rng(6), sc.label_probs, 12)
+    decision = agent.decide(np.random.default_rng(7))
+    assert decision.scores.shape == (4,) and np.all(np.isfinite(decision.scores))
+    assert decision.site == agent.select(np.random.default_rng(7))
+    if isinstance(policy, ActiveInference):
+        assert decision.lower_is_better and decision.site == int(np.argmin(decision.scores))
+    elif isinstance(policy, (ThompsonSampling, UCB1)):
+        assert decision.site == int(np.argmax(decision.scores))

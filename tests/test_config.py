@@ -9,12 +9,17 @@ from typing import Any
 
 import pytest
 
+from oacmab.agent import IsotropicPrior
+from oacmab.component import params_of
 from oacmab.config import (
+    SCENARIO_RESOLVED,
     BeliefSection,
     ChannelSection,
     ConfigError,
     ExperimentConfig,
+    FusionSection,
     PolicySection,
+    ReducerSection,
     ScenarioSection,
     config_hash,
     fields_help,
@@ -23,44 +28,69 @@ from oacmab.config import (
     load_config,
     parse_config,
 )
-from oacmab.sim import AgentSpec, BeliefParams, ChannelSpec, PolicyParams, ScenarioSpec
+from oacmab.fusion import FUSIONS, PSDA, NaiveFusion
+from oacmab.policy import POLICIES, UCB1, ActiveInference
+from oacmab.reduction import REDUCERS, Salmond
+from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
 from sweep_helpers import REPO, tiny_config, to_toml
 
 
-def _defaults(cls: type) -> dict[str, Any]:
-    out = {}
-    for f in dataclasses.fields(cls):
-        if f.default is not dataclasses.MISSING:
-            out[f.name] = f.default
-    return out
+def _declared(cls: type, exclude: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """The defaults a component declares (the only place they are written)."""
+    return {
+        f.name: (None if f.default is dataclasses.MISSING else f.default)
+        for f, _, _ in params_of(cls)
+        if f.name not in exclude
+    }
 
 
 @pytest.mark.parametrize(
-    ("section", "spec"),
+    ("section", "registry", "exclude"),
     [
-        (PolicySection, PolicyParams),
-        (BeliefSection, BeliefParams),
-        (ChannelSection, ChannelSpec),
+        (PolicySection, POLICIES, frozenset()),
+        (FusionSection, FUSIONS, SCENARIO_RESOLVED),
+        (ReducerSection, REDUCERS, frozenset()),
     ],
 )
-def test_section_defaults_are_the_simulation_defaults(section: Any, spec: type) -> None:
-    assert section().model_dump() == _defaults(spec)
+def test_every_registered_component_has_a_section_of_its_parameters(
+    section: Any, registry: Any, exclude: frozenset[str]
+) -> None:
+    """The schema is generated from the registries: one sub-table per registered component,
+    holding exactly its declared parameters with their declared defaults."""
+    dumped = section().model_dump()
+    assert list(dumped) == list(registry.names())
+    for name, cls in registry.items():
+        assert dumped[name] == _declared(cls, exclude)
 
 
-def test_scenario_defaults_are_the_simulation_defaults() -> None:
+def test_channel_and_scenario_sections_are_the_specs_parameters() -> None:
+    assert ChannelSection().model_dump() == _declared(ChannelSpec)
     scen = ScenarioSection(n_sites=5, n_context=3, n_labels=4)
-    spec_defaults = _defaults(ScenarioSpec)
-    assert {k: getattr(scen, k) for k in spec_defaults} == spec_defaults
+    spec = {k: v for k, v in _declared(ScenarioSpec).items() if v is not None}
+    assert {k: getattr(scen, k) for k in spec} == spec
 
 
-def test_policy_and_fusion_names_match_the_simulation() -> None:
-    from oacmab.config import FUSIONS, POLICIES
-
+def test_agent_names_parse_to_registered_components() -> None:
     for p in POLICIES:
         for f in FUSIONS:
-            assert AgentSpec.parse(f"{p}/{f}").name == f"{p}/{f}"
-    with pytest.raises(ValueError):
+            spec = AgentSpec.parse(f"{p}/{f}")
+            assert spec.name == f"{p}/{f}"
+            assert type(spec.policy) is POLICIES.get(p) and type(spec.fusion) is FUSIONS.get(f)
+    with pytest.raises(ValueError, match="aif, ts"):
         AgentSpec.parse("nope/none")
+
+
+def test_config_builds_the_components_it_names() -> None:
+    data = tiny_config(agents=["aif/psda", "ucb/naive"])
+    data["policy"] = {"aif": {"selection": "sample", "gamma": 10}, "ucb": {"c": 2}}
+    data["reducer"] = {"salmond": {"max_components": 4}}
+    data["belief"] = {"reducer": "salmond", "prior_mean": 0.0, "prior_cov_scale": 2}
+    aif, ucb = parse_config(data).plan(0).agents
+    assert aif.policy == ActiveInference(selection="sample", gamma=10.0)
+    assert ucb.policy == UCB1(c=2.0) and ucb.fusion == NaiveFusion()
+    assert aif.reducer == Salmond(max_components=4) == ucb.reducer
+    assert aif.prior == IsotropicPrior(mean=0.0, cov_scale=2.0)
+    assert isinstance(aif.fusion, PSDA)
 
 
 def test_example_config_loads_and_builds_specs() -> None:
@@ -82,7 +112,7 @@ def test_fp_overrides_per_scenario() -> None:
     # true FP: channel default 0.2, scenario 1 overrides 0.5
     assert [cfg.plan(i).channel.fp_rate for i in range(3)] == [0.2, 0.5, 0.2]
     # assumed FP: belief 0.3 everywhere except scenario 2's own 0.9
-    assumed = [cfg.plan(i).agents[0].belief_params.assumed_fp_rate for i in range(3)]
+    assumed = [cfg.plan(i).agents[0].assumed_fp_rate for i in range(3)]
     assert assumed == [0.3, 0.3, 0.9]
     assert [cfg.plan(i).columns["assumed_fp_rate"] for i in range(3)] == [0.3, 0.3, 0.9]
 
@@ -92,7 +122,7 @@ def test_unset_assumed_fp_is_the_true_fp() -> None:
     for i in range(2):
         plan = cfg.plan(i)
         assert plan.columns["assumed_fp_rate"] == plan.channel.fp_rate
-        assert plan.agents[0].belief_params.assumed_fp_rate == plan.channel.fp_rate
+        assert plan.agents[0].assumed_fp_rate == plan.channel.fp_rate
 
 
 def test_default_scenario_name_and_agent_shorthand() -> None:
@@ -106,7 +136,7 @@ def test_default_scenario_name_and_agent_shorthand() -> None:
 def test_hash_is_of_the_normalised_config() -> None:
     data = tiny_config()
     spelled_out = copy.deepcopy(data)
-    spelled_out["policy"] = {"epsilon": 0.25}  # a default, written out
+    spelled_out["policy"] = {"egreedy": {"epsilon": 0.25}}  # a default, written out
     spelled_out = dict(reversed(list(spelled_out.items())))  # key order does not matter
     assert config_hash(parse_config(data)) == config_hash(parse_config(spelled_out))
     assert config_hash(parse_config(data)) != config_hash(parse_config(tiny_config(runs=4)))
@@ -142,14 +172,31 @@ BAD = [
         "belief.preference_epsilon",
         "1/F",
     ),
-    (lambda d: d.update(belief={"reduction": "west"}), 'belief.reduction = "west"', "runnalls"),
+    (lambda d: d.update(belief={"reducer": "west"}), 'belief.reducer = "west"', "runnalls"),
+    (lambda d: d.update(belief={"reduction": "salmond"}), "belief.reduction", "belief.reducer"),
+    (lambda d: d.update(policy={"ucb_c": 0.5}), "policy.ucb_c = 0.5", "moved to policy.ucb.c"),
+    (
+        lambda d: d.update(reducer={"runnalls": {"max_components": 0}}),
+        "reducer.runnalls.max_components = 0",
+        ">= 1",
+    ),
+    (lambda d: d.update(policy={"aif": {"selection": "max"}}), "policy.aif.selection", "argmin"),
+    (
+        lambda d: d["scenarios"][0].update(theta_low=2.0),
+        "scenarios[0].theta_high = 1.0",
+        ">= theta_low",
+    ),
     (lambda d: d.update(horizon=0), "horizon = 0", ">= 1"),
     (lambda d: d.update(runs=2.5), "runs = 2.5", "integer"),
     (lambda d: d.pop("root_seed"), "root_seed", "missing"),
     (lambda d: d["scenarios"][0].update(preferred_label=3), "preferred_label = 3", "0..2"),
     (lambda d: d["scenarios"][1].update(name="small"), 'scenarios[1].name = "small"', "unique"),
     (lambda d: d.update(scenarios=[]), "scenarios = []", "at least 1"),
-    (lambda d: d.update(policy={"softmax_temperature": 0.0}), "softmax_temperature = 0.0", "> 0"),
+    (
+        lambda d: d.update(policy={"softmax": {"temperature": 0.0}}),
+        "policy.softmax.temperature = 0.0",
+        "> 0",
+    ),
 ]
 
 
@@ -180,9 +227,18 @@ def test_missing_file_and_bad_toml(tmp_path: Path) -> None:
 
 def test_every_field_is_documented() -> None:
     rows = list(iter_fields())
-    models = [ExperimentConfig, PolicySection, BeliefSection, ChannelSection, ScenarioSection]
-    n_fields = sum(len(m.model_fields) for m in models) - 4  # the four sub-tables themselves
-    assert len(rows) == n_fields
+    n_components = sum(
+        len(_declared(cls, exclude))
+        for registry, exclude in (
+            (POLICIES, frozenset()),
+            (FUSIONS, SCENARIO_RESOLVED),
+            (REDUCERS, frozenset()),
+        )
+        for _, cls in registry.items()
+    )
+    plain = [ExperimentConfig, BeliefSection, ChannelSection, ScenarioSection]
+    n_fields = sum(len(m.model_fields) for m in plain) - 6  # the six sub-tables themselves
+    assert len(rows) == n_fields + n_components
     for _key, _kind, _default, desc in rows:
         assert desc
     help_text = " ".join(fields_help().split())

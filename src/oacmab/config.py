@@ -1,18 +1,24 @@
-"""Experiment configuration: a TOML file validated by pydantic models.
+"""Experiment configuration: a TOML file validated by pydantic models derived from components.
 
 One config describes a Monte Carlo sweep: a list of scenarios (sites K, context size C, labels F,
 FP rate), the agents (``"<policy>/<fusion>"``) that all face the same sites and outcome stream in
 each run, the number of runs and the horizon T, and one root seed from which every run's seed is
-derived. Sections map one-to-one onto the simulation's value types:
+derived. The schema is not written here: every section is generated from the parameter
+declarations of the components it configures (:mod:`oacmab.component`), so a default, a
+constraint or a doc exists once, on the component:
 
-=================  ==============================================
-TOML               simulation type
-=================  ==============================================
-``[policy]``       :class:`oacmab.sim.PolicyParams`
-``[belief]``       :class:`oacmab.sim.BeliefParams`
-``[channel]``      :class:`oacmab.sim.ChannelSpec`
-``[[scenarios]]``  :class:`oacmab.sim.ScenarioSpec` (+ FP overrides)
-=================  ==============================================
+=========================  ================================================================
+TOML                       derived from
+=========================  ================================================================
+``[policy.<name>]``        each registered policy (:data:`oacmab.policy.POLICIES`)
+``[fusion.<name>]``        each registered fusion rule (:data:`oacmab.fusion.FUSIONS`)
+``[reducer.<name>]``       each registered reducer (:data:`oacmab.reduction.REDUCERS`)
+``[belief]``               :class:`~oacmab.agent.IsotropicPrior` (``prior_*``),
+                           :class:`~oacmab.agent.Preference` (``preference_*``), the reducer
+                           in use and the assumed FP rate
+``[channel]``              :class:`oacmab.sim.ChannelSpec`
+``[[scenarios]]``          :class:`oacmab.sim.ScenarioSpec` (+ FP overrides, ``seed_group``)
+=========================  ================================================================
 
 Every model forbids unknown fields and is strict about types (``2.0`` is not an integer, ``"5"``
 is not a number). :func:`load_config` reads and validates a file; every failure (missing file,
@@ -24,10 +30,10 @@ of a results directory.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import hashlib
 import json
-import re
 import textwrap
 import tomllib
 import types
@@ -41,21 +47,50 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
 from pydantic.fields import FieldInfo
 
+from .agent import IsotropicPrior, Preference
+from .component import ParamError, params_of
+from .errors import ConfigError
+from .fusion import FUSIONS
+from .policy import POLICIES
+from .reduction import REDUCERS
+from .sim.specs import ChannelSpec, ScenarioSpec, parse_agent_name
+
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from oacmab.sim import ScenarioPlan
 
-#: Policies and fusion modes of an agent string ``"<policy>/<fusion>"`` (paper Sec. IV-B).
-POLICIES: tuple[str, ...] = ("aif", "ts", "ucb", "egreedy", "softmax", "random", "oracle")
-FUSIONS: tuple[str, ...] = ("none", "naive", "psda")
+__all__ = [
+    "ConfigError",
+    "ExperimentConfig",
+    "config_hash",
+    "fields_help",
+    "fields_markdown",
+    "load_config",
+    "parse_config",
+]
 
 _T = TypeVar("_T")
 
-Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+#: Parameters a fusion rule takes from the scenario, not from ``[fusion.<name>]``: the FP rate
+#: it assumes is resolved per scenario (``scenarios[].assumed_fp_rate``, ``belief``, the truth).
+SCENARIO_RESOLVED = frozenset({"fp_rate"})
+
+#: Keys of the flat layout of format 1 and where they went (named in the error message).
+MOVED = {
+    "policy.epsilon": "policy.egreedy.epsilon",
+    "policy.ucb_c": "policy.ucb.c",
+    "policy.softmax_temperature": "policy.softmax.temperature",
+    "policy.aif_selection": "policy.aif.selection",
+    "policy.aif_gamma": "policy.aif.gamma",
+    "policy.efe_renormalize": "policy.aif.renormalize",
+    "belief.reduction": "belief.reducer",
+    "belief.max_components": "reducer.<name>.max_components",
+}
 
 
 class FieldError(ValueError):
@@ -73,145 +108,129 @@ class FieldError(ValueError):
         super().__init__(f"{field} = {self.shown}: {allowed}")
 
 
-from .errors import ConfigError  # noqa: E402  (re-exported)
-
-
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
-class PolicySection(_Section):
-    """``[policy]``: parameters of the option-selection policies (``PolicyParams``)."""
-
-    epsilon: Probability = Field(
-        default=0.25,
-        description="epsilon-greedy: probability of a uniformly random site (paper: 0.25).",
-    )
-    ucb_c: float = Field(
-        default=0.8, ge=0.0, description="UCB1 exploration constant c (companion T-RO paper: 0.8)."
-    )
-    softmax_temperature: float = Field(
-        default=0.1, gt=0.0, description="Softmax (Boltzmann) exploration temperature (paper: 0.1)."
-    )
-    aif_selection: Literal["argmin", "sample"] = Field(
-        default="argmin",
-        description="Active inference: 'argmin' picks argmin EFE (paper); 'sample' draws "
-        "q(a) ~ exp(-gamma EFE) (companion paper).",
-    )
-    aif_gamma: float = Field(
-        default=30.0, gt=0.0, description="Precision gamma of q(a) ~ exp(-gamma EFE) for 'sample'."
-    )
-    efe_renormalize: bool = Field(
-        default=False,
-        description="Renormalise q(o) over o in the EFE (Laplace evidences need not sum to 1); "
-        "the paper does not.",
-    )
+def _annotation(kind: type | None, choices: tuple[Any, ...] | None, optional: bool) -> Any:
+    ann: Any = Literal[choices] if choices is not None else (kind or Any)  # type: ignore[valid-type]
+    return ann | None if optional else ann
 
 
-class BeliefSection(_Section):
-    """``[belief]``: the agents' Gaussian-mixture beliefs and preference (``BeliefParams``)."""
+def component_fields(
+    cls: type, prefix: str = "", exclude: frozenset[str] = frozenset()
+) -> dict[str, Any]:
+    """pydantic field definitions of a component's declared parameters (for ``create_model``).
 
-    prior_mean: float = Field(
-        default=0.5, description="Prior mean of every element of Theta_k (companion paper: 0.5)."
-    )
-    prior_cov_scale: float = Field(
-        default=5.0, gt=0.0, description="Prior covariance s*I of Theta_k (companion paper: s = 5)."
-    )
-    reduction: Literal["runnalls", "salmond"] = Field(
-        default="runnalls", description="Mixture reduction once a belief exceeds max_components."
-    )
-    max_components: int = Field(
-        default=10, ge=1, description="Mixands kept per site belief (paper: reduce above 10)."
-    )
-    assumed_fp_rate: Probability | None = Field(
-        default=None,
-        description="FP rate p(zeta=0) the agents assume in PSDA; unset: the true fp_rate.",
-    )
-    preference_epsilon: float = Field(
-        default=0.01,
-        gt=0.0,
-        description="Preference p_ev(o) for every o != f_p (paper: 0.01); f_p gets the rest, "
-        "so it must be < 1/F (f_p the most preferred).",
+    Type, default, bounds, choices and description all come from the :func:`~oacmab.component.
+    param` declarations; ``prefix`` is put before each name, ``exclude`` names are skipped.
+    """
+    out: dict[str, Any] = {}
+    for f, decl, kind in params_of(cls):
+        if f.name in exclude:
+            continue
+        default = ... if f.default is dataclasses.MISSING else f.default
+        info = Field(default, ge=decl.ge, gt=decl.gt, le=decl.le, lt=decl.lt, description=decl.doc)
+        out[prefix + f.name] = (_annotation(kind, decl.choices, decl.optional), info)
+    return out
+
+
+def _registry_section(title: str, registry: Any, exclude: frozenset[str] = frozenset()) -> Any:
+    """A section with one sub-table per registered component: ``[policy.ucb] c = 0.8``."""
+    fields: dict[str, Any] = {}
+    for name, cls in registry.items():
+        model = create_model(
+            f"{title.capitalize()}{cls.__name__}Section",
+            __base__=_Section,
+            __doc__=f"``[{title}.{name}]``: parameters of {cls.__name__}.",
+            **component_fields(cls, exclude=exclude),
+        )
+        fields[name] = (model, Field(default=model(), description=f"{cls.__name__} parameters."))
+    return create_model(
+        f"{title.capitalize()}Section",
+        __base__=_Section,
+        __doc__=f"``[{title}]``: one sub-table per {registry.role}.",
+        **fields,
     )
 
 
-class ChannelSection(_Section):
-    """``[channel]``: the scientists' delayed, possibly wrong reports (``ChannelSpec``)."""
+PolicySection = _registry_section("policy", POLICIES)
+FusionSection = _registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
+ReducerSection = _registry_section("reducer", REDUCERS)
+ChannelSection = create_model(
+    "ChannelSection",
+    __base__=_Section,
+    __doc__="``[channel]``: the scientists' delayed, possibly wrong reports (ChannelSpec).",
+    **component_fields(ChannelSpec),
+)
+Probability = Annotated[float, Field(ge=0.0, le=1.0)]
+BeliefSection = create_model(
+    "BeliefSection",
+    __base__=_Section,
+    __doc__="``[belief]``: the agents' prior, preference, reducer and assumed FP rate.",
+    **component_fields(IsotropicPrior, prefix="prior_"),
+    **component_fields(Preference, prefix="preference_"),
+    reducer=(
+        Literal[REDUCERS.names()],  # type: ignore[valid-type]
+        Field(
+            default=REDUCERS.names()[0],
+            description="Mixture reduction once a belief exceeds its reducer's max_components "
+            "(one of " + ", ".join(REDUCERS.names()) + ").",
+        ),
+    ),
+    assumed_fp_rate=(
+        Probability | None,
+        Field(
+            default=None,
+            description="FP rate p(zeta=0) the agents assume in PSDA; unset: the true fp_rate.",
+        ),
+    ),
+)
+ScenarioSection = create_model(
+    "ScenarioSection",
+    __base__=_Section,
+    __doc__="One ``[[scenarios]]`` table: a ScenarioSpec plus FP overrides and its seed group.",
+    name=(
+        str | None,
+        Field(
+            default=None,
+            min_length=1,
+            description="Label of the scenario in the results; unset: 'K{K}-C{C}-F{F}-fp{fp}'.",
+        ),
+    ),
+    **component_fields(ScenarioSpec),
+    fp_rate=(
+        Probability | None,
+        Field(
+            default=None,
+            description="Override of channel.fp_rate (the true FP rate) for this scenario.",
+        ),
+    ),
+    assumed_fp_rate=(
+        Probability | None,
+        Field(default=None, description="Override of belief.assumed_fp_rate for this scenario."),
+    ),
+    seed_group=(
+        int | None,
+        Field(
+            default=None,
+            ge=0,
+            description="Seed key of the scenario's runs (unset: its index): scenarios with the "
+            "same K, C, F and seed_group share sites and outcome streams (common random "
+            "numbers).",
+        ),
+    ),
+)
 
-    enabled: bool = Field(default=True, description="Whether scientists' reports arrive at all.")
-    downlink_interval: int = Field(
-        default=4,
-        ge=1,
-        description="Delta: steps between downlinks of the lander's data (paper: 4).",
-    )
-    report_delay: int = Field(
-        default=2,
-        ge=0,
-        description="delta: steps from a downlink to its reports' arrival (paper: 2).",
-    )
-    fp_rate: Probability = Field(
-        default=0.0,
-        description="True FP rate p(zeta=0): a report is uniform over the F labels with this "
-        "probability, else drawn from the site's true label distribution.",
-    )
-    reports_per_visit: int = Field(default=1, ge=1, description="Reports per reported visit.")
-    report_on: Literal["visited", "all"] = Field(
-        default="visited",
-        description="Which sites are reported on: 'visited' (each visit in the downlinked "
-        "window, the paper) or 'all' (every site at each downlink).",
-    )
 
-
-class ScenarioSection(_Section):
-    """One ``[[scenarios]]`` table: a ``ScenarioSpec`` plus optional FP overrides."""
-
-    name: str | None = Field(
-        default=None,
-        min_length=1,
-        description="Label of the scenario in the results; unset: 'K{K}-C{C}-F{F}-fp{fp}'.",
+def _agents_doc() -> str:
+    return (
+        "Agents as '<policy>/<fusion>' (a bare policy means fusion none); policy one of "
+        + ", ".join(POLICIES.names())
+        + "; fusion one of "
+        + ", ".join(FUSIONS.names())
+        + "."
     )
-    n_sites: int = Field(..., ge=2, description="K: number of candidate search sites (arms).")
-    n_context: int = Field(..., ge=1, description="C: length of the context vectors.")
-    n_labels: int = Field(..., ge=2, description="F: number of science categories (labels).")
-    preferred_label: int = Field(
-        default=0, ge=0, description="f_p: the label scientists want (reward 1), in 0..F-1."
-    )
-    theta_low: float = Field(
-        default=0.0, description="True Theta_k entries ~ U(theta_low, theta_high)."
-    )
-    theta_high: float = Field(default=1.0, description="Upper end of the true Theta_k entries.")
-    context_prob: Probability = Field(
-        default=0.5, description="P(element = 1) of the binary contexts x_c and x_k (paper: 0.5)."
-    )
-    fp_rate: Probability | None = Field(
-        default=None,
-        description="Override of channel.fp_rate (the true FP rate) for this scenario.",
-    )
-    assumed_fp_rate: Probability | None = Field(
-        default=None, description="Override of belief.assumed_fp_rate for this scenario."
-    )
-    seed_group: int | None = Field(
-        default=None,
-        ge=0,
-        description="Seed key of the scenario's runs (unset: its index): scenarios with the same "
-        "K, C, F and seed_group share sites and outcome streams (common random numbers).",
-    )
-
-    @model_validator(mode="after")
-    def _check(self) -> ScenarioSection:
-        if self.preferred_label >= self.n_labels:
-            raise FieldError(
-                "preferred_label",
-                self.preferred_label,
-                f"must be a label in 0..{self.n_labels - 1} (n_labels = {self.n_labels})",
-            )
-        if not self.theta_low <= self.theta_high:
-            raise FieldError(
-                "theta_high",
-                self.theta_high,
-                f"must be >= theta_low = {_show(self.theta_low)}",
-            )
-        return self
 
 
 class ExperimentConfig(_Section):
@@ -221,22 +240,27 @@ class ExperimentConfig(_Section):
         ...,
         ge=0,
         description="Root seed; run r of scenario s uses SeedSequence(root_seed, "
-        "spawn_key=(s, r)).",
+        "spawn_key=(s, r)) (s: the scenario's seed_group if set).",
     )
     runs: int = Field(..., ge=1, description="Monte Carlo runs per scenario (paper: 100).")
     horizon: int = Field(..., ge=1, description="T: steps per run (paper: 100).")
-    agents: list[str] = Field(
-        ...,
-        min_length=1,
-        description="Agents as '<policy>/<fusion>' (a bare policy means fusion none); policy "
-        "one of " + ", ".join(POLICIES) + "; fusion one of " + ", ".join(FUSIONS) + ".",
+    agents: list[str] = Field(..., min_length=1, description=_agents_doc())
+    policy: PolicySection = Field(  # type: ignore[valid-type]
+        default=PolicySection(), description="Policy parameters."
     )
-    policy: PolicySection = Field(default=PolicySection(), description="Policy parameters.")
-    belief: BeliefSection = Field(default=BeliefSection(), description="Belief parameters.")
-    channel: ChannelSection = Field(
+    fusion: FusionSection = Field(  # type: ignore[valid-type]
+        default=FusionSection(), description="Fusion rule parameters."
+    )
+    reducer: ReducerSection = Field(  # type: ignore[valid-type]
+        default=ReducerSection(), description="Reducer parameters."
+    )
+    belief: BeliefSection = Field(  # type: ignore[valid-type]
+        default=BeliefSection(), description="Belief parameters."
+    )
+    channel: ChannelSection = Field(  # type: ignore[valid-type]
         default=ChannelSection(), description="Scientists' report channel."
     )
-    scenarios: list[ScenarioSection] = Field(
+    scenarios: list[ScenarioSection] = Field(  # type: ignore[valid-type]
         ..., min_length=1, description="The scenarios of the sweep (one table each)."
     )
 
@@ -246,17 +270,17 @@ class ExperimentConfig(_Section):
         """``"ts"`` means ``"ts/none"``; every entry must name a known policy and fusion."""
         out = []
         for i, agent in enumerate(agents):
-            policy, _, fusion = agent.strip().partition("/")
-            fusion = fusion or "none"
-            if policy not in POLICIES or fusion not in FUSIONS:
+            try:
+                policy, fusion = parse_agent_name(agent)
+            except ValueError:
                 raise FieldError(
                     f"[{i}]",
                     agent,
                     "must be '<policy>/<fusion>' with policy one of "
-                    + ", ".join(POLICIES)
+                    + ", ".join(POLICIES.names())
                     + " and fusion one of "
-                    + ", ".join(FUSIONS),
-                )
+                    + ", ".join(FUSIONS.names()),
+                ) from None
             out.append(f"{policy}/{fusion}")
         return out
 
@@ -286,7 +310,7 @@ class ExperimentConfig(_Section):
                     f"{1.0 / scen.n_labels:.6g}",
                 )
         for i in range(len(self.scenarios)):
-            self.plan(i)  # the simulation's own checks; raises FieldError
+            self.plan(i)  # the components' own cross-field checks; raises FieldError
         return self
 
     # ---- derived values ----------------------------------------------------------------------
@@ -313,52 +337,56 @@ class ExperimentConfig(_Section):
         return self.fp_rate(index)
 
     def plan(self, index: int) -> ScenarioPlan:
-        """The simulation inputs of scenario ``index`` (builds and validates the sim's specs)."""
-        from oacmab.sim import (
-            AgentSpec,
-            BeliefParams,
-            ChannelSpec,
-            PolicyParams,
-            ScenarioPlan,
-            ScenarioSpec,
-        )
+        """The simulation inputs of scenario ``index``: the components, built from the config."""
+        from oacmab.sim import AgentSpec, ScenarioPlan
 
         scen = self.scenarios[index]
         where = f"scenarios[{index}]"
         channel_where = where if scen.fp_rate is not None else "channel"
-        belief_where = where if scen.assumed_fp_rate is not None else "belief"
         scenario = _build(
             ScenarioSpec,
             where,
-            n_sites=scen.n_sites,
-            n_context=scen.n_context,
-            n_labels=scen.n_labels,
-            preferred_label=scen.preferred_label,
-            theta_low=scen.theta_low,
-            theta_high=scen.theta_high,
-            context_prob=scen.context_prob,
+            **{f.name: getattr(scen, f.name) for f, _, _ in params_of(ScenarioSpec)},
         )
         channel = _build(
             ChannelSpec,
             channel_where,
             **{**self.channel.model_dump(), "fp_rate": self.fp_rate(index)},
         )
-        policy_params = _build(PolicyParams, "policy", **self.policy.model_dump())
-        belief_params = _build(
-            BeliefParams,
-            belief_where,
-            **{**self.belief.model_dump(), "assumed_fp_rate": self.assumed_fp_rate(index)},
+        belief = self.belief
+        reducer_name = belief.reducer
+        reducer = _build(
+            REDUCERS.get(reducer_name),
+            f"reducer.{reducer_name}",
+            **getattr(self.reducer, reducer_name).model_dump(),
         )
-        agents = tuple(
-            _build(
-                AgentSpec.parse,
-                f"agents[{i}]",
-                a,
-                policy_params=policy_params,
-                belief_params=belief_params,
+        prior = _build(
+            IsotropicPrior, "belief", mean=belief.prior_mean, cov_scale=belief.prior_cov_scale
+        )
+        preference = _build(Preference, "belief", epsilon=belief.preference_epsilon)
+        agents = []
+        for name in self.agents:
+            policy_name, fusion_name = parse_agent_name(name)
+            policy = _build(
+                POLICIES.get(policy_name),
+                f"policy.{policy_name}",
+                **getattr(self.policy, policy_name).model_dump(),
             )
-            for i, a in enumerate(self.agents)
-        )
+            fusion = _build(
+                FUSIONS.get(fusion_name),
+                f"fusion.{fusion_name}",
+                **getattr(self.fusion, fusion_name).model_dump(),
+            )
+            agents.append(
+                AgentSpec(
+                    policy,
+                    fusion,
+                    reducer,
+                    prior,
+                    preference,
+                    assumed_fp_rate=self.assumed_fp_rate(index),
+                )
+            )
         columns = {
             "scenario": self.scenario_name(index),
             "K": scen.n_sites,
@@ -371,31 +399,21 @@ class ExperimentConfig(_Section):
             "report_delay": self.channel.report_delay,
         }
         seed_index = index if scen.seed_group is None else scen.seed_group
-        return ScenarioPlan(index, scenario, channel, agents, columns, seed_index)
+        return ScenarioPlan(index, scenario, channel, tuple(agents), columns, seed_index)
 
     def normalised(self) -> dict[str, Any]:
         """The config as plain JSON data with every default filled in."""
         return self.model_dump(mode="json")
 
 
-_SIM_MESSAGE = re.compile(r"^(?P<field>\w+) = (?P<value>.*?): (?P<allowed>.*)$")
-
-
-def _build(factory: Callable[..., _T], where: str, *args: Any, **kwargs: Any) -> _T:
-    """Call a simulation constructor; turn its ``ValueError`` into a :class:`FieldError`.
-
-    The simulation's messages read ``"<field> = <value>: must be ..."``; the field is put under
-    ``where`` (the config section it came from), e.g. ``channel.fp_rate``.
-    """
+def _build(factory: Callable[..., _T], where: str, **kwargs: Any) -> _T:
+    """Build a component; its :class:`~oacmab.component.ParamError` becomes a
+    :class:`FieldError` under ``where`` (the config section it came from), e.g.
+    ``scenarios[0].theta_high``."""
     try:
-        return factory(*args, **kwargs)
-    except (ValueError, TypeError) as exc:
-        match = _SIM_MESSAGE.match(str(exc))
-        if match is None or where.startswith("agents"):
-            raise FieldError(where, args[0] if args else None, str(exc)) from None
-        raise FieldError(
-            f"{where}.{match['field']}", None, match["allowed"], shown=match["value"]
-        ) from None
+        return factory(**kwargs)
+    except ParamError as exc:
+        raise FieldError(f"{where}.{exc.field}", exc.value, exc.allowed) from None
 
 
 # ---- loading ---------------------------------------------------------------------------------
@@ -519,6 +537,9 @@ def _describe(err: Any) -> str:
         return f"{field}: required field missing" + (f" ({desc.rstrip('.')})" if desc else "")
     shown = f"{field} = {_show(err.get('input'))}"
     if kind == "extra_forbidden":
+        moved = MOVED.get(_loc_str(loc))
+        if moved is not None:
+            return f"{shown}: this key moved to {moved} (config sections are per component)"
         model = _model_at(loc)
         if model is None:
             return f"{shown}: unknown field"
@@ -598,14 +619,6 @@ def format_validation_error(exc: ValidationError, source: str | None = None) -> 
 
 # ---- documentation ---------------------------------------------------------------------------
 
-_SECTIONS: tuple[tuple[str, type[BaseModel]], ...] = (
-    ("", ExperimentConfig),
-    ("policy", PolicySection),
-    ("belief", BeliefSection),
-    ("channel", ChannelSection),
-    ("scenarios", ScenarioSection),
-)
-
 
 def _type_name(annotation: Any) -> str:
     origin = typing.get_origin(annotation)
@@ -632,24 +645,25 @@ def iter_fields() -> Iterator[tuple[str, str, str, str]]:
     """``(key, type, default, description)`` of every config field, sections in file order.
 
     Keys are written as in the TOML file: ``horizon``, ``channel.fp_rate``,
-    ``scenarios[].n_sites``. Sub-tables themselves are skipped (their fields are listed).
+    ``policy.ucb.c``, ``scenarios[].n_sites``. Sub-tables themselves are skipped (their
+    fields are listed).
     """
-    for section, model in _SECTIONS:
-        for name, field in model.model_fields.items():
-            if section == "" and name in {"policy", "belief", "channel", "scenarios"}:
-                continue
-            key = (
-                name
-                if not section
-                else (f"{section}[].{name}" if section == "scenarios" else f"{section}.{name}")
-            )
-            if field.is_required():
-                default = "required"
-            elif field.default_factory is not None:
-                default = ""
-            else:
-                default = "unset" if field.default is None else _show(field.default)
-            yield key, _type_name(field.annotation), default, field.description or ""
+    yield from _walk(ExperimentConfig, "")
+
+
+def _walk(model: type[BaseModel], prefix: str) -> Iterator[tuple[str, str, str, str]]:
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        inner = _inner_model(field.annotation)
+        if inner is not None:
+            sep = "[]." if typing.get_origin(field.annotation) is list else "."
+            yield from _walk(inner, key + sep)
+            continue
+        if field.is_required():
+            default = "required"
+        else:
+            default = "unset" if field.default is None else _show(field.default)
+        yield key, _type_name(field.annotation), default, field.description or ""
 
 
 def fields_markdown() -> str:
@@ -666,13 +680,15 @@ def fields_help() -> str:
     out = ["config file fields (TOML; [[scenarios]] is an array of tables):"]
     current = None
     for key, kind, default, desc in iter_fields():
-        section = key.split(".")[0] if "." in key else ""
+        section, _, short = key.rpartition(".")
         if section != current:
             current = section
-            out.append(f"  [{section.rstrip('[]')}]" if section else "  top level")
-            if section == "scenarios[]":
-                out[-1] = "  [[scenarios]] (one table per scenario)"
-        short = key.split(".", 1)[1] if "." in key else key
+            if not section:
+                out.append("  top level")
+            elif section == "scenarios[]":
+                out.append("  [[scenarios]] (one table per scenario)")
+            else:
+                out.append(f"  [{section}]")
         out.append(f"    {short} ({kind}; {default})")
         out += textwrap.wrap(desc, width=88, initial_indent=" " * 8, subsequent_indent=" " * 8)
     return "\n".join(out)

@@ -12,8 +12,10 @@ import argparse
 import time
 
 import numpy as np
+import scipy.stats
 
 from .agent import Agent
+from .fusion import PSDA
 from .policy import ActiveInference
 from .sim import AgentSpec, ChannelSpec, ScenarioSpec, sample_scenario, simulate
 from .sim.channel import draw_label
@@ -38,16 +40,17 @@ def main(argv: list[str] | None = None) -> int:
     # 1. The online agent, as a mission loop would use it.
     rng = np.random.default_rng(args.seed)
     sites = sample_scenario(rng, scenario)
-    agent = Agent(sites.contexts, 4, 0, ActiveInference(), fusion="psda", fp_rate=0.2)
+    agent = Agent(sites.contexts, 4, 0, ActiveInference(), fusion=PSDA(fp_rate=0.2))
     for t in range(1, 13):
         site = agent.select(rng)
         agent.observe(site, draw_label(sites.label_probs[site], rng.random()))
         if t % 4 == 0:
             agent.report(site, draw_label(sites.label_probs[site], rng.random()))
-    efe = agent.policy.efe(agent.view())  # type: ignore[attr-defined]
+    decision = agent.decide(rng)
+    efe = decision.scores
     print("online agent after 12 steps: EFE per site =", np.array2string(efe, precision=3))
     print(
-        f"  next site: {int(np.argmin(efe))} (true best: {sites.best_site}); mixands per "
+        f"  next site: {decision.site} (true best: {sites.best_site}); mixands per "
         f"site: {[b.n_components for b in agent.beliefs]}\n"
     )
 
@@ -62,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'agent':<12} {'final regret':>12} {'s.e.':>6}")
     for name in AGENTS:
         vals = np.array(finals[name])
-        se = vals.std(ddof=1) / np.sqrt(len(vals)) if len(vals) > 1 else float("nan")
+        se = float(scipy.stats.sem(vals)) if len(vals) > 1 else float("nan")
         print(f"{name:<12} {vals.mean():12.2f} {se:6.2f}")
     print(f"\n{args.runs} runs in {time.perf_counter() - tic:.1f} s")
     return 0

@@ -71,8 +71,13 @@ class GaussianMixture:
         object.__setattr__(self, "covs", _readonly(c))
 
     @classmethod
-    def _trusted(cls, weights: FloatArray, means: FloatArray, covs: FloatArray) -> GaussianMixture:
-        """Build without validation (internal: inputs come from the library's own kernels)."""
+    def unchecked(cls, weights: FloatArray, means: FloatArray, covs: FloatArray) -> GaussianMixture:
+        """Build without validation, taking the arrays as they are (no copy).
+
+        For the library's own kernels, whose outputs are valid by construction: weights
+        (M,) summing to 1, means (M, d), symmetric positive definite covs (M, d, d). Use the
+        constructor for anything else.
+        """
         obj = object.__new__(cls)
         obj._set(weights, means, covs)
         return obj
@@ -171,7 +176,7 @@ class GaussianMixture:
             raise ValueError(f"indices must be a non-empty list of integers, got {indices!r}")
         if np.any(idx < 0) or np.any(idx >= self.dim) or len(set(idx.tolist())) != idx.size:
             raise ValueError(f"indices must be distinct integers in 0..{self.dim - 1}")
-        return GaussianMixture._trusted(
+        return GaussianMixture.unchecked(
             self.weights.copy(), self.means[:, idx], self.covs[:, idx][:, :, idx]
         )
 
@@ -180,4 +185,11 @@ class GaussianMixture:
         keep = self.weights > 0
         if keep.all():
             return self
-        return GaussianMixture._trusted(self.weights[keep], self.means[keep], self.covs[keep])
+        return GaussianMixture.unchecked(self.weights[keep], self.means[keep], self.covs[keep])
+
+
+def check_mixture(mixture: Any, name: str = "mixture") -> GaussianMixture:
+    """``mixture`` if it is a :class:`GaussianMixture`; a ``TypeError`` naming ``name`` else."""
+    if not isinstance(mixture, GaussianMixture):
+        raise TypeError(f"{name} must be a GaussianMixture, got {type(mixture).__name__}")
+    return mixture

@@ -1,5 +1,6 @@
-"""The online agent that a mission loop embeds."""
+"""The online agent that a mission loop embeds, and its prior and preference settings."""
 
-from .agent import FUSIONS, POLICIES, REDUCTIONS, Agent, default_prior
+from .agent import FORMAT, Agent
+from .settings import IsotropicPrior, Preference
 
-__all__ = ["FUSIONS", "POLICIES", "REDUCTIONS", "Agent", "default_prior"]
+__all__ = ["FORMAT", "Agent", "IsotropicPrior", "Preference"]

@@ -1,12 +1,12 @@
-"""An online OA-CMAB agent: beliefs per site, a policy, and a fusion rule for external reports.
+"""An online OA-CMAB agent: beliefs per site, a policy, a fusion rule and a reducer.
 
 The agent is the one mutable object of the library, a thin shell for a mission loop::
 
     agent = Agent(contexts, n_labels=4, preferred_label=0, policy=ActiveInference(),
-                  fusion="psda", fp_rate=0.2)
-    site = agent.select(rng)        # pick a site
-    agent.observe(site, label)      # the robot's own reading (Bayes' rule, Laplace)
-    agent.report(site, label)       # a scientist's report (fused as configured)
+                  fusion=PSDA(fp_rate=0.2), reducer=Runnalls(max_components=10))
+    decision = agent.decide(rng)        # the site to visit, and the policy's scores
+    agent.observe(decision.site, label) # the robot's own reading (Bayes' rule, Laplace)
+    info = agent.report(site, label)    # a scientist's report, fused by the fusion rule
     agent.save("beliefs.npz"); agent = Agent.load("beliefs.npz")
 
 Every belief update is done by the pure functions of the core, which return new immutable
@@ -15,61 +15,26 @@ mixtures; the agent only swaps its references.
 
 from __future__ import annotations
 
-import dataclasses
+import io
 import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any
 
 import numpy as np
 
-from .._validate import as_float_array, check_int, check_labels, check_probability
-from ..fusion import naive_update, psda_update
+from .._validate import as_float_array, check_int, check_labels
+from ..atomic import atomic_write
+from ..fusion import FUSIONS, PSDA, Fusion, FusionInfo, NaiveFusion
 from ..mixture import GaussianMixture
-from ..policy import (
-    UCB1,
-    ActiveInference,
-    DecisionView,
-    EpsilonGreedy,
-    Oracle,
-    Policy,
-    RandomPolicy,
-    SoftmaxExploration,
-    ThompsonSampling,
-    preference_vector,
-)
-from ..reduction import runnalls_reduce, salmond_reduce
+from ..policy import POLICIES, ActiveInference, Decision, DecisionView, Oracle, Policy
+from ..reduction import REDUCERS, Reducer, Runnalls
+from .settings import IsotropicPrior, Preference
 
-Fusion = Literal["none", "naive", "psda"]
-Reduction = Literal["runnalls", "salmond"]
-FUSIONS: tuple[str, ...] = get_args(Fusion)
-REDUCTIONS: tuple[str, ...] = get_args(Reduction)
-
-#: Policy classes by their short name (the ``<policy>`` of an agent name ``<policy>/<fusion>``).
-POLICIES: dict[str, type] = {
-    "aif": ActiveInference,
-    "ts": ThompsonSampling,
-    "ucb": UCB1,
-    "egreedy": EpsilonGreedy,
-    "softmax": SoftmaxExploration,
-    "random": RandomPolicy,
-    "oracle": Oracle,
-}
-
-_FORMAT = "oacmab-agent/1"
-
-
-def default_prior(dim: int, mean: float = 0.5, cov_scale: float = 5.0) -> GaussianMixture:
-    r"""The default prior :math:`\mathcal{N}(0.5\,\mathbf{1}, 5 I)` of every site
-    (docs/math.md, 'Where the paper is silent')."""
-    if not np.isfinite(mean):
-        raise ValueError(f"prior_mean must be a finite number, got {mean!r}")
-    if not np.isfinite(cov_scale) or cov_scale <= 0:
-        raise ValueError(f"prior_cov_scale must be a positive number, got {cov_scale!r}")
-    return GaussianMixture._trusted(
-        np.ones(1), np.full((1, dim), float(mean)), float(cov_scale) * np.eye(dim)[None]
-    )
+#: The current agent file format; files of format 1 load too.
+FORMAT = "oacmab-agent/2"
+_FORMAT_1 = "oacmab-agent/1"
 
 
 class Agent:
@@ -83,21 +48,18 @@ class Agent:
         F, the number of labels (science categories).
     preferred_label : int
         :math:`f_p` in ``0..F-1``: the label that yields a reward.
-    policy : Policy
-        Option-selection rule (e.g. :class:`~oacmab.policy.ActiveInference`).
-    fusion : {"none", "naive", "psda"}
-        How external reports are fused: ignored, taken at face value, or by PSDA.
-    fp_rate : float
-        The assumed :math:`FP = p(\\zeta = 0)` used by PSDA.
-    prior : GaussianMixture, sequence of K GaussianMixture, or None
+    policy : Policy, default ActiveInference()
+        Option-selection rule (:mod:`oacmab.policy`).
+    fusion : Fusion, default PSDA(fp_rate=0.0)
+        How external reports are fused (:mod:`oacmab.fusion`: ``NoFusion``, ``NaiveFusion``,
+        ``PSDA(fp_rate)`` with the assumed :math:`FP = p(\\zeta = 0)`).
+    reducer : Reducer, default Runnalls(max_components=10)
+        Mixture reduction applied when a belief exceeds ``reducer.max_components`` mixands.
+    prior : IsotropicPrior, GaussianMixture, sequence of K GaussianMixture, or None
         Prior belief of every site (one for all, or one each); default
-        :math:`\\mathcal{N}(0.5\\,\\mathbf{1}, 5I)`.
-    reduction : {"runnalls", "salmond"}
-        Mixture reduction applied when a belief exceeds ``max_components`` mixands.
-    max_components : int
-        The reduction threshold (the paper: 10).
-    preference_epsilon : float
-        :math:`p_{ev}(o)` for :math:`o \\ne f_p` (the paper: 0.01).
+        ``IsotropicPrior()``, :math:`\\mathcal{N}(0.5\\,\\mathbf{1}, 5I)`.
+    preference : Preference, default Preference()
+        :math:`p_{ev}(o)` (``epsilon`` = 0.01 on every :math:`o \\ne f_p`).
     true_psi : array (K,) or None
         The true :math:`\\psi_k` (simulations only; required by the oracle policy).
     """
@@ -107,13 +69,11 @@ class Agent:
         contexts: Any,
         n_labels: int,
         preferred_label: int,
-        policy: Policy,
-        fusion: Fusion = "psda",
-        fp_rate: float = 0.0,
-        prior: GaussianMixture | Sequence[GaussianMixture] | None = None,
-        reduction: Reduction = "runnalls",
-        max_components: int = 10,
-        preference_epsilon: float = 0.01,
+        policy: Policy | None = None,
+        fusion: Fusion | None = None,
+        reducer: Reducer | None = None,
+        prior: IsotropicPrior | GaussianMixture | Sequence[GaussianMixture] | None = None,
+        preference: Preference | None = None,
         true_psi: Any = None,
     ) -> None:
         ctx = as_float_array(contexts, "contexts", ndim=2)
@@ -122,45 +82,27 @@ class Agent:
             raise ValueError(f"contexts must have shape (K, C) with K, C >= 1, got {ctx.shape}")
         self.n_labels = check_int(n_labels, "n_labels", minimum=2)
         self.preferred_label = int(check_labels(preferred_label, self.n_labels, "preferred_label"))
-        if not isinstance(policy, Policy):
-            raise TypeError(f"policy must be a Policy (with .select), got {type(policy).__name__}")
-        if fusion not in FUSIONS:
-            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}; got {fusion!r}")
-        if reduction not in REDUCTIONS:
-            raise ValueError(f"reduction must be one of {', '.join(REDUCTIONS)}; got {reduction!r}")
+        self.policy: Policy = _component(policy, ActiveInference(), Policy, "policy", POLICIES)
+        self.fusion: Fusion = _component(fusion, PSDA(), Fusion, "fusion", FUSIONS)
+        self.reducer: Reducer = _component(reducer, Runnalls(), Reducer, "reducer", REDUCERS)
+        self.preference_settings: Preference = _component(
+            preference, Preference(), Preference, "preference", None
+        )
+        self.preference = self.preference_settings.vector(self.n_labels, self.preferred_label)
         self.contexts = ctx
         self.contexts.setflags(write=False)
-        self.policy = policy
-        self.fusion: Fusion = fusion
-        self.fp_rate = check_probability(fp_rate, "fp_rate")
-        self.reduction: Reduction = reduction
-        self.max_components = check_int(max_components, "max_components", minimum=1)
-        self.preference_epsilon = float(preference_epsilon)
-        self.preference = preference_vector(
-            self.n_labels, self.preferred_label, self.preference_epsilon
-        )
         dim = n_ctx * self.n_labels
-        self.beliefs: tuple[GaussianMixture, ...] = self._check_prior(prior, n_sites, dim)
+        self.beliefs: tuple[GaussianMixture, ...] = _check_prior(prior, n_sites, dim)
         self.counts = np.zeros(n_sites)
         self.successes = np.zeros(n_sites)
         self.n_steps = 0
         self.true_psi = None if true_psi is None else as_float_array(true_psi, "true_psi", 1)
-        if isinstance(policy, Oracle) and self.true_psi is None:
+        if self.true_psi is not None and self.true_psi.shape != (n_sites,):
+            raise ValueError(
+                f"true_psi must have shape (K,) = ({n_sites},), got {self.true_psi.shape}"
+            )
+        if isinstance(self.policy, Oracle) and self.true_psi is None:
             raise ValueError("the oracle policy needs true_psi (simulations only)")
-
-    @staticmethod
-    def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:
-        if prior is None:
-            return (default_prior(dim),) * n_sites
-        priors = [prior] * n_sites if isinstance(prior, GaussianMixture) else list(prior)
-        if len(priors) != n_sites:
-            raise ValueError(f"prior must be one GaussianMixture or K = {n_sites} of them")
-        for k, p in enumerate(priors):
-            if not isinstance(p, GaussianMixture):
-                raise TypeError(f"prior[{k}] must be a GaussianMixture, got {type(p).__name__}")
-            if p.dim != dim:
-                raise ValueError(f"prior[{k}] must have dimension C*F = {dim}, got {p.dim}")
-        return tuple(priors)
 
     # ----------------------------------------------------------------------------- loop
     @property
@@ -180,11 +122,15 @@ class Agent:
             true_psi=self.true_psi,
         )
 
-    def select(self, rng: np.random.Generator) -> int:
-        """The site to visit next, in ``0..K-1``."""
+    def decide(self, rng: np.random.Generator) -> Decision:
+        """The site to visit next and the policy's scores of every site (why it was chosen)."""
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        return int(self.policy.select(rng, self.view()))
+        return self.policy.decide(rng, self.view())
+
+    def select(self, rng: np.random.Generator) -> int:
+        """The site to visit next, in ``0..K-1`` (``decide(rng).site``)."""
+        return self.decide(rng).site
 
     def _site_label(self, site: Any, label: Any) -> tuple[int, int]:
         k = check_int(site, "site", minimum=0)
@@ -193,66 +139,59 @@ class Agent:
         return k, int(check_labels(label, self.n_labels))
 
     def _replace(self, k: int, belief: GaussianMixture) -> None:
-        if belief.n_components > self.max_components:
-            reduce = runnalls_reduce if self.reduction == "runnalls" else salmond_reduce
-            belief = reduce(belief, self.max_components)
+        belief = self.reducer.reduce(belief)
         beliefs = list(self.beliefs)
         beliefs[k] = belief
         self.beliefs = tuple(beliefs)
 
-    def observe(self, site: int, label: int) -> None:
+    def observe(self, site: int, label: int) -> FusionInfo:
         """Fuse the robot's own reading ``label`` of ``site`` by Bayes' rule (Laplace)."""
         k, f = self._site_label(site, label)
-        self._replace(k, naive_update(self.beliefs[k], self.contexts[k], f))
+        belief, info = NaiveFusion().update(self.beliefs[k], self.contexts[k], f)
+        self._replace(k, belief)
         self.counts[k] += 1.0
         self.successes[k] += float(f == self.preferred_label)
         self.n_steps += 1
+        return info
 
-    def report(self, site: int, label: int) -> float | None:
-        """Fuse an external report that ``site`` showed ``label``, as configured.
+    def report(self, site: int, label: int) -> FusionInfo:
+        """Fuse an external report that ``site`` showed ``label`` with the fusion rule.
 
-        Returns :math:`\\gamma_1` (the probability that the report is correct) under PSDA,
-        None otherwise. A PSDA report counts :math:`\\gamma_1` of an observation for the
-        count-based policies; a naive one counts one; with fusion "none" it is ignored.
+        Returns the rule's :class:`~oacmab.fusion.FusionInfo` (``gamma1``, the probability
+        that the report is correct, under PSDA). The report counts ``info.weight`` of an
+        observation for the count-based policies (1 naive, :math:`\\gamma_1` PSDA, 0 none).
         """
         k, f = self._site_label(site, label)
-        if self.fusion == "none":
-            return None
-        if self.fusion == "naive":
-            self._replace(k, naive_update(self.beliefs[k], self.contexts[k], f))
-            weight, gamma1 = 1.0, None
-        else:
-            belief, gamma = psda_update(self.beliefs[k], self.contexts[k], f, self.fp_rate)
+        belief, info = self.fusion.update(self.beliefs[k], self.contexts[k], f)
+        if belief is not self.beliefs[k]:
             self._replace(k, belief)
-            weight = gamma1 = float(gamma[1])
-        self.counts[k] += weight
-        self.successes[k] += weight * float(f == self.preferred_label)
-        return gamma1
+        self.counts[k] += info.weight
+        self.successes[k] += info.weight * float(f == self.preferred_label)
+        return info
 
     # ------------------------------------------------------------------------ save/load
     def _meta(self) -> dict[str, Any]:
-        policy = self.policy
-        name = getattr(policy, "name", type(policy).__name__)
-        if POLICIES.get(name) is not type(policy):
-            raise TypeError(f"only the built-in policies can be saved, got {type(policy)!r}")
-        params = {k: v for k, v in dataclasses.asdict(policy).items() if k != "name"}  # type: ignore[call-overload]
+        for role, value, registry in (
+            ("policy", self.policy, POLICIES),
+            ("fusion", self.fusion, FUSIONS),
+            ("reducer", self.reducer, REDUCERS),
+        ):
+            if registry.get(value.name) is not type(value):
+                raise TypeError(f"only registered {role} components can be saved, got {value!r}")
         return {
-            "format": _FORMAT,
+            "format": FORMAT,
             "n_labels": self.n_labels,
             "preferred_label": self.preferred_label,
-            "policy": name,
-            "policy_params": params,
-            "fusion": self.fusion,
-            "fp_rate": self.fp_rate,
-            "reduction": self.reduction,
-            "max_components": self.max_components,
-            "preference_epsilon": self.preference_epsilon,
+            "policy": self.policy.to_dict(),
+            "fusion": self.fusion.to_dict(),
+            "reducer": self.reducer.to_dict(),
+            "preference": self.preference_settings.params(),
             "n_steps": self.n_steps,
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Save beliefs, counts and configuration to ``path`` (``.npz``), atomically."""
-        path = Path(path)
+        """Save beliefs, counts and components to ``path`` (``.npz``), atomically and durably
+        (the file is fsynced before it replaces the old one, then its directory is)."""
         arrays: dict[str, np.ndarray] = {
             "meta": np.array(json.dumps(self._meta())),
             "contexts": np.asarray(self.contexts),
@@ -265,44 +204,155 @@ class Agent:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, allow_pickle=False, **arrays)
-        os.replace(tmp, path)
-        return path
+        buffer = io.BytesIO()
+        np.savez(buffer, allow_pickle=False, **arrays)
+        return atomic_write(path, buffer.getvalue())
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> Agent:
-        """Load an agent saved by :meth:`save`; its beliefs are bit-for-bit the saved ones."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            if meta.get("format") != _FORMAT:
-                raise ValueError(f"{path} is not an oacmab agent file (format {_FORMAT})")
-            contexts = data["contexts"]
-            beliefs = [
-                GaussianMixture._trusted(
-                    np.array(data[f"weights_{k}"]),
-                    np.array(data[f"means_{k}"]),
-                    np.array(data[f"covs_{k}"]),
-                )
-                for k in range(contexts.shape[0])
-            ]
-            true_psi = np.array(data["true_psi"]) if "true_psi" in data else None
-            counts, successes = np.array(data["counts"]), np.array(data["successes"])
-        policy = POLICIES[meta["policy"]](**meta["policy_params"])
-        agent = cls(
-            contexts,
-            meta["n_labels"],
-            meta["preferred_label"],
-            policy,
-            fusion=meta["fusion"],
-            fp_rate=meta["fp_rate"],
-            prior=beliefs,
-            reduction=meta["reduction"],
-            max_components=meta["max_components"],
-            preference_epsilon=meta["preference_epsilon"],
-            true_psi=true_psi,
-        )
-        agent.counts, agent.successes = counts, successes
-        agent.n_steps = int(meta["n_steps"])
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        n_sites: int | None = None,
+        n_context: int | None = None,
+        n_labels: int | None = None,
+    ) -> Agent:
+        """Load an agent saved by :meth:`save`; its beliefs are bit-for-bit the saved ones.
+
+        Everything in the file is validated by the same constructors as new values (weights,
+        SPD covariances, components and their parameters, counts). ``n_sites``, ``n_context``
+        and ``n_labels``, when given, must match the file. Any problem raises one
+        ``ValueError("<path>: not a valid oacmab agent file: <why>")``; files of the older
+        format ``oacmab-agent/1`` load too.
+        """
+        try:
+            agent = _load(Path(path))
+            expected = {"n_sites": n_sites, "n_context": n_context, "n_labels": n_labels}
+            actual = {
+                "n_sites": agent.n_sites,
+                "n_context": agent.contexts.shape[1],
+                "n_labels": agent.n_labels,
+            }
+            for key, want in expected.items():
+                if want is not None and actual[key] != want:
+                    raise ValueError(f"it has {key} = {actual[key]}, expected {want}")
+        except Exception as exc:  # every failure of a bad file becomes one ValueError
+            if isinstance(exc, OSError) and not isinstance(exc, EOFError):
+                raise
+            raise ValueError(f"{path}: not a valid oacmab agent file: {_why(exc)}") from exc
         return agent
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    if isinstance(exc, KeyError):
+        text = f"missing entry {exc}"
+    return text.splitlines()[0]
+
+
+def _component(value: Any, default: Any, base: type, role: str, registry: Any) -> Any:
+    if value is None:
+        return default
+    if isinstance(value, base):
+        return value
+    package = base.__module__.rsplit(".", 1)[0] if registry else base.__module__
+    known = (
+        " (registered: " + ", ".join(f"{n} = {c.__name__}" for n, c in registry.items()) + ")"
+        if registry
+        else ""
+    )
+    raise TypeError(
+        f"{role} must be a {base.__name__} component from {package}{known}, got "
+        f"{type(value).__name__} {value!r}"
+    )
+
+
+def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:
+    if prior is None or isinstance(prior, IsotropicPrior):
+        return ((prior or IsotropicPrior()).mixture(dim),) * n_sites
+    priors = [prior] * n_sites if isinstance(prior, GaussianMixture) else list(prior)
+    if len(priors) != n_sites:
+        raise ValueError(f"prior must be one GaussianMixture or K = {n_sites} of them")
+    for k, p in enumerate(priors):
+        if not isinstance(p, GaussianMixture):
+            raise TypeError(f"prior[{k}] must be a GaussianMixture, got {type(p).__name__}")
+        if p.dim != dim:
+            raise ValueError(f"prior[{k}] must have dimension C*F = {dim}, got {p.dim}")
+    return tuple(priors)
+
+
+def _array(data: Any, key: str, ndim: int) -> np.ndarray:
+    arr = np.array(data[key])
+    if arr.dtype.kind not in "fiu" or arr.ndim != ndim:
+        raise ValueError(f"{key} must be a {ndim}-d numeric array, got {arr.dtype} {arr.shape}")
+    out = np.asarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{key} holds non-finite values")
+    return out
+
+
+def _components_v1(meta: dict[str, Any]) -> dict[str, Any]:
+    """The components of a format-1 file (policy, fusion and reduction by name)."""
+    fusion_name = meta["fusion"]
+    fusion_params = {"fp_rate": meta["fp_rate"]} if fusion_name == "psda" else {}
+    return {
+        "policy": POLICIES.create(meta["policy"], **meta["policy_params"]),
+        "fusion": FUSIONS.create(fusion_name, **fusion_params),
+        "reducer": REDUCERS.create(meta["reduction"], max_components=meta["max_components"]),
+        "preference": Preference(meta["preference_epsilon"]),
+    }
+
+
+def _load(path: Path) -> Agent:
+    with np.load(path, allow_pickle=False) as data:
+        if "meta" not in data:
+            raise ValueError("no 'meta' entry (not written by Agent.save)")
+        meta = json.loads(str(data["meta"]))
+        if not isinstance(meta, dict):
+            raise ValueError("its 'meta' entry is not a JSON object")
+        fmt = meta.get("format")
+        if fmt == FORMAT:
+            parts = {
+                "policy": POLICIES.from_dict(meta["policy"]),
+                "fusion": FUSIONS.from_dict(meta["fusion"]),
+                "reducer": REDUCERS.from_dict(meta["reducer"]),
+                "preference": Preference(**meta["preference"]),
+            }
+        elif fmt == _FORMAT_1:
+            parts = _components_v1(meta)
+        else:
+            raise ValueError(
+                f"format {fmt!r} is not one this version reads ({FORMAT} or {_FORMAT_1})"
+            )
+        contexts = _array(data, "contexts", 2)
+        n_sites = contexts.shape[0]
+        beliefs = []
+        for k in range(n_sites):
+            w = _array(data, f"weights_{k}", 1)
+            m = _array(data, f"means_{k}", 2)
+            c = _array(data, f"covs_{k}", 3)
+            GaussianMixture(w, m, c)  # validates (shapes, weights sum to 1, SPD) ...
+            beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+        true_psi = _array(data, "true_psi", 1) if "true_psi" in data else None
+        counts, successes = _array(data, "counts", 1), _array(data, "successes", 1)
+    agent = Agent(
+        contexts,
+        meta["n_labels"],
+        meta["preferred_label"],
+        prior=beliefs,
+        true_psi=true_psi,
+        **parts,
+    )
+    for name, arr in (("counts", counts), ("successes", successes)):
+        if arr.shape != (n_sites,) or np.any(arr < 0):
+            raise ValueError(f"{name} must be {n_sites} non-negative numbers, got {arr}")
+    if np.any(successes > counts + 1e-9):
+        raise ValueError("successes exceed counts")
+    n_steps = meta.get("n_steps")
+    if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 0:
+        raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
+    agent.counts, agent.successes, agent.n_steps = counts, successes, n_steps
+    return agent
+
+
+__all__ = ["FORMAT", "Agent"]

@@ -17,11 +17,19 @@ def naive_update(mixture: GaussianMixture, x: Any, label: Any) -> GaussianMixtur
 
     mixture: M mixands over theta (d = C F); x: context (C,); label: f in 0..F-1.
     Weights :math:`w'_u = w_u \mathcal{C}_u / \sum_v w_v \mathcal{C}_v`, computed in log space.
-    Returns a new mixture of M mixands.
+    Returns a new mixture of M mixands (:class:`~oacmab.fusion.NaiveFusion` also returns the
+    log evidence).
     """
+    return naive_posterior(mixture, x, label)[0]
+
+
+def naive_posterior(mixture: GaussianMixture, x: Any, label: Any) -> tuple[GaussianMixture, float]:
+    r""":func:`naive_update` and the log evidence :math:`\log\Lambda = \log\sum_u w_u
+    \mathcal{C}_u` of the observation."""
     mix, ctx, lab, n_labels = validated(mixture, x, label)
     post_means, post_covs, log_c = mixand_posteriors(mix, ctx, lab, n_labels)
     with np.errstate(divide="ignore"):
         log_w = np.log(mix.weights) + log_c
-    weights = np.exp(log_w - logsumexp(log_w))
-    return GaussianMixture._trusted(weights, post_means, post_covs).prune()
+    log_lambda = float(logsumexp(log_w))
+    weights = np.exp(log_w - log_lambda)
+    return GaussianMixture.unchecked(weights, post_means, post_covs).prune(), log_lambda

@@ -51,6 +51,15 @@ def psda_update(
         :math:`[\gamma_0, \gamma_1]`, the posterior probabilities that the report is wrong /
         correct.
     """
+    post, gamma, _ = psda_posterior(mixture, x, label, fp_rate)
+    return post, gamma
+
+
+def psda_posterior(
+    mixture: GaussianMixture, x: Any, label: Any, fp_rate: Any
+) -> tuple[GaussianMixture, FloatArray, float]:
+    r""":func:`psda_update` and the log evidence of the report,
+    :math:`\log(FP/F + (1-FP)\Lambda)`."""
     mix, ctx, lab, n_labels = validated(mixture, x, label)
     fp = check_probability(fp_rate, "fp_rate")
     post_means, post_covs, log_c = mixand_posteriors(mix, ctx, lab, n_labels)
@@ -64,15 +73,19 @@ def _psda_combine(
     log_c: FloatArray,
     fp: float,
     n_labels: int,
-) -> tuple[GaussianMixture, FloatArray]:
+) -> tuple[GaussianMixture, FloatArray, float]:
     with np.errstate(divide="ignore"):
         log_w = np.log(mix.weights)
     log_wc = log_w + log_c
     log_lambda = float(logsumexp(log_wc))
     gamma = association_probabilities(log_lambda, fp, n_labels)
+    with np.errstate(divide="ignore"):
+        log_evidence = float(
+            np.logaddexp(np.log(fp) - np.log(n_labels), np.log1p(-fp) + log_lambda)
+        )
     w_post = np.exp(log_wc - log_lambda)
     weights = np.concatenate([gamma[0] * mix.weights, gamma[1] * w_post])
     weights = weights / weights.sum()
     means = np.concatenate([mix.means, post_means])
     covs = np.concatenate([mix.covs, post_covs])
-    return GaussianMixture._trusted(weights, means, covs).prune(), gamma
+    return GaussianMixture.unchecked(weights, means, covs).prune(), gamma, log_evidence

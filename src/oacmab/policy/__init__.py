@@ -1,14 +1,17 @@
 """Option selection: expected free energy (active inference) and the baseline policies."""
 
-from .active_inference import ActiveInference
-from .base import DecisionView, Policy
-from .counting import UCB1, EpsilonGreedy, Oracle, RandomPolicy, SoftmaxExploration
-from .efe import EFETerms, expected_free_energy, preference_vector
+# The import order is the registration order of POLICIES: aif, ts, then the count-based ones.
+from .active_inference import ActiveInference  # noqa: I001
 from .thompson import ThompsonSampling
+from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
+from .counting import UCB1, EpsilonGreedy, SoftmaxExploration, RandomPolicy, Oracle
+from .efe import EFETerms, expected_free_energy, preference_vector
 
 __all__ = [
+    "POLICIES",
     "UCB1",
     "ActiveInference",
+    "Decision",
     "DecisionView",
     "EFETerms",
     "EpsilonGreedy",
@@ -17,6 +20,7 @@ __all__ = [
     "RandomPolicy",
     "SoftmaxExploration",
     "ThompsonSampling",
+    "argmax_random_tie",
     "expected_free_energy",
     "preference_vector",
 ]

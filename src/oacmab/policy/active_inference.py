@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from scipy.special import softmax
 
-from .base import DecisionView
+from .._validate import FloatArray
+from ..component import param
+from .base import POLICIES, Decision, DecisionView, Policy
 from .efe import efe_terms_laplace
 
 
+@POLICIES.register("aif")
 @dataclass(frozen=True)
-class ActiveInference:
-    r"""Expected-free-energy option selection.
+class ActiveInference(Policy):
+    r"""Expected-free-energy option selection. Scores: :math:`\mathrm{EFE}(a_k)` (lower is
+    better).
 
     Attributes
     ----------
@@ -27,25 +30,30 @@ class ActiveInference:
         renormalise :math:`q(o)` over o (default False: the paper's eq. qo).
     """
 
-    selection: Literal["argmin", "sample"] = "argmin"
-    gamma: float = 30.0
-    renormalize: bool = False
-    name: str = "aif"
+    selection: str = param(
+        "argmin",
+        "'argmin' picks argmin EFE (paper); 'sample' draws q(a) ~ exp(-gamma EFE) "
+        "(companion paper).",
+        choices=("argmin", "sample"),
+    )
+    gamma: float = param(30.0, "Precision gamma of q(a) ~ exp(-gamma EFE) for 'sample'.", gt=0.0)
+    renormalize: bool = param(
+        False,
+        "Renormalise q(o) over o in the EFE (Laplace evidences need not sum to 1); the paper "
+        "does not.",
+    )
 
-    def __post_init__(self) -> None:
-        if self.selection not in ("argmin", "sample"):
-            raise ValueError(f"selection must be 'argmin' or 'sample', got {self.selection!r}")
-        if not np.isfinite(self.gamma) or self.gamma <= 0:
-            raise ValueError(f"gamma must be a positive number, got {self.gamma!r}")
+    score_name = "efe"
+    lower_is_better = True
 
-    def efe(self, view: DecisionView) -> np.ndarray:
+    def efe(self, view: DecisionView) -> FloatArray:
         """EFE of every site, shape (K,)."""
         return efe_terms_laplace(
             view.beliefs, view.contexts, view.preference, renormalize=self.renormalize
         ).efe
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
         efe = self.efe(view)
         if self.selection == "argmin":
-            return int(np.argmin(efe))
-        return int(rng.choice(efe.shape[0], p=softmax(-self.gamma * efe)))
+            return self._decision(int(np.argmin(efe)), efe)
+        return self._decision(int(rng.choice(efe.shape[0], p=softmax(-self.gamma * efe))), efe)

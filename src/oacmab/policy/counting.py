@@ -12,7 +12,8 @@ import numpy as np
 from scipy.special import softmax
 
 from .._validate import FloatArray
-from .base import DecisionView, argmax_random_tie
+from ..component import param
+from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
 
 
 def empirical_means(view: DecisionView) -> FloatArray:
@@ -21,81 +22,93 @@ def empirical_means(view: DecisionView) -> FloatArray:
         return np.where(view.counts > 0, view.successes / view.counts, 0.0)
 
 
+@POLICIES.register("ucb")
 @dataclass(frozen=True)
-class UCB1:
+class UCB1(Policy):
     r"""UCB1 (Auer et al. 2002): every unobserved site first (at random), then
-    :math:`\arg\max_k \hat\psi_k + c\sqrt{2\ln n / n_k}`, n the total observation count."""
+    :math:`\arg\max_k \hat\psi_k + c\sqrt{2\ln n / n_k}`, n the total observation count.
 
-    c: float = 0.8
-    name: str = "ucb"
+    Scores: the UCB index, :math:`+\infty` for a site never observed.
+    """
 
-    def __post_init__(self) -> None:
-        if not np.isfinite(self.c) or self.c < 0:
-            raise ValueError(f"ucb_c must be a non-negative number, got {self.c!r}")
+    c: float = param(0.8, "UCB1 exploration constant c (companion T-RO paper: 0.8).", ge=0.0)
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
+    score_name = "ucb_index"
+
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
         unseen = np.flatnonzero(view.counts <= 0)
-        if unseen.size:
-            return int(rng.choice(unseen))
         total = float(view.counts.sum())
-        bonus = self.c * np.sqrt(2.0 * np.log(max(total, 1.0)) / view.counts)
-        return argmax_random_tie(rng, empirical_means(view) + bonus)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bonus = self.c * np.sqrt(2.0 * np.log(max(total, 1.0)) / view.counts)
+        index = np.where(view.counts > 0, empirical_means(view) + bonus, np.inf)
+        if unseen.size:
+            return self._decision(int(rng.choice(unseen)), index)
+        return self._decision(argmax_random_tie(rng, index), index)
 
 
+@POLICIES.register("egreedy")
 @dataclass(frozen=True)
-class EpsilonGreedy:
+class EpsilonGreedy(Policy):
     r"""With probability :math:`\varepsilon` a uniformly random site, else
-    :math:`\arg\max_k \hat\psi_k` (ties at random). The paper uses :math:`\varepsilon = 0.25`."""
+    :math:`\arg\max_k \hat\psi_k` (ties at random). Scores: :math:`\hat\psi_k`."""
 
-    epsilon: float = 0.25
-    name: str = "egreedy"
+    epsilon: float = param(
+        0.25, "Probability of a uniformly random site (paper: 0.25).", ge=0.0, le=1.0
+    )
 
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon!r}")
+    score_name = "psi_empirical"
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+        means = empirical_means(view)
         if rng.random() < self.epsilon:
-            return int(rng.integers(view.n_sites))
-        return argmax_random_tie(rng, empirical_means(view))
+            return self._decision(int(rng.integers(view.n_sites)), means)
+        return self._decision(argmax_random_tie(rng, means), means)
 
 
+@POLICIES.register("softmax")
 @dataclass(frozen=True)
-class SoftmaxExploration:
-    r"""Boltzmann exploration: :math:`q(a=k) \propto \exp(\hat\psi_k / \tau)`, default
-    :math:`\tau = 0.1`."""
+class SoftmaxExploration(Policy):
+    r"""Boltzmann exploration: :math:`q(a=k) \propto \exp(\hat\psi_k / \tau)`.
 
-    temperature: float = 0.1
-    name: str = "softmax"
+    Scores: :math:`\hat\psi_k`.
+    """
 
-    def __post_init__(self) -> None:
-        if not np.isfinite(self.temperature) or self.temperature <= 0:
-            raise ValueError(
-                f"softmax_temperature must be a positive number, got {self.temperature!r}"
-            )
+    temperature: float = param(
+        0.1, "Softmax (Boltzmann) exploration temperature tau (paper: 0.1).", gt=0.0
+    )
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
-        probs = softmax(empirical_means(view) / self.temperature)
-        return int(rng.choice(view.n_sites, p=probs))
+    score_name = "psi_empirical"
+
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+        means = empirical_means(view)
+        probs = softmax(means / self.temperature)
+        return self._decision(int(rng.choice(view.n_sites, p=probs)), means)
 
 
+@POLICIES.register("random")
 @dataclass(frozen=True)
-class RandomPolicy:
-    """A uniformly random site every step."""
+class RandomPolicy(Policy):
+    """A uniformly random site every step. Scores: the uniform probabilities 1/K."""
 
-    name: str = "random"
+    score_name = "probability"
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
-        return int(rng.integers(view.n_sites))
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+        return self._decision(
+            int(rng.integers(view.n_sites)), np.full(view.n_sites, 1.0 / view.n_sites)
+        )
 
 
+@POLICIES.register("oracle")
 @dataclass(frozen=True)
-class Oracle:
-    r"""The best site, :math:`\arg\max_k \psi_k`, from the true parameters (simulation only)."""
+class Oracle(Policy):
+    r"""The best site, :math:`\arg\max_k \psi_k`, from the true parameters (simulation only).
 
-    name: str = "oracle"
+    Scores: the true :math:`\psi_k`.
+    """
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
+    score_name = "psi_true"
+
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
         if view.true_psi is None:
             raise ValueError("the oracle policy needs the true psi (only a simulation has it)")
-        return int(np.argmax(view.true_psi))
+        return self._decision(int(np.argmax(view.true_psi)), view.true_psi)

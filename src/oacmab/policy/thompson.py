@@ -7,21 +7,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..update.laplace import logit_prior
-from .base import DecisionView, argmax_random_tie
+from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
 from .efe import _stack
 
 
+@POLICIES.register("ts")
 @dataclass(frozen=True)
-class ThompsonSampling:
+class ThompsonSampling(Policy):
     r"""For every site draw a mixand :math:`u \sim w`, then :math:`\theta \sim \mathcal{N}(\mu_u,
     \Sigma_u)`, and pick the site of largest :math:`\psi = \mathrm{softmax}(\Theta^T x)_{f_p}`.
 
     :math:`\psi` depends on :math:`\theta` only through the logits :math:`z = A\theta`, so the
     draw is made exactly in logit space, :math:`z \sim \mathcal{N}(A\mu_u, A\Sigma_u A^T)`
-    (F-dimensional), for all sites at once.
+    (F-dimensional), for all sites at once. Scores: the drawn :math:`\psi_k`.
     """
 
-    name: str = "ts"
+    score_name = "psi_sample"
 
     def sample_psi(self, rng: np.random.Generator, view: DecisionView) -> np.ndarray:
         """One posterior draw of :math:`\\psi_k` for every site, shape (K,)."""
@@ -41,5 +42,6 @@ class ThompsonSampling:
         p = np.exp(z)
         return np.asarray(p[:, view.preferred_label] / p.sum(axis=1))
 
-    def select(self, rng: np.random.Generator, view: DecisionView) -> int:
-        return argmax_random_tie(rng, self.sample_psi(rng, view))
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+        psi = self.sample_psi(rng, view)
+        return self._decision(argmax_random_tie(rng, psi), psi)

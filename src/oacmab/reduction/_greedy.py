@@ -90,4 +90,4 @@ def greedy_reduce(
             cost[others, i] = row
     keep = np.flatnonzero(active)
     weights = w[keep]
-    return GaussianMixture._trusted(weights / weights.sum(), m[keep], p[keep])
+    return GaussianMixture.unchecked(weights / weights.sum(), m[keep], p[keep])

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validate import FloatArray, IntArray
-from ..fusion._common import check_mixture
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, check_mixture
 from ._greedy import check_max_components, greedy_reduce, merge_moments
 
 

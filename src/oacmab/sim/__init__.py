@@ -4,16 +4,14 @@ from .channel import ChannelNoise, Report, downlink_steps, make_reports
 from .plan import ScenarioPlan
 from .scenario import Scenario, sample_scenario
 from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate
-from .specs import AgentSpec, BeliefParams, ChannelSpec, PolicyParams, ScenarioSpec
+from .specs import AgentSpec, ChannelSpec, ScenarioSpec, parse_agent_name
 
 __all__ = [
     "REPORT_COLUMNS",
     "STEP_COLUMNS",
     "AgentSpec",
-    "BeliefParams",
     "ChannelNoise",
     "ChannelSpec",
-    "PolicyParams",
     "Report",
     "Scenario",
     "ScenarioPlan",
@@ -22,6 +20,7 @@ __all__ = [
     "agent_seed",
     "downlink_steps",
     "make_reports",
+    "parse_agent_name",
     "sample_scenario",
     "simulate",
 ]

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from .._validate import FloatArray, check_int
+from ..fusion import NoFusion
 from ..mixture import GaussianMixture
 from .channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
 from .scenario import Scenario, sample_scenario
@@ -58,6 +59,84 @@ def agent_seed(seed: np.random.SeedSequence, name: str) -> np.random.SeedSequenc
     return _child(seed, 3, zlib.crc32(name.encode()))
 
 
+@dataclass(frozen=True)
+class _World:
+    """What every agent of one run faces: the sites, the channel and the common random
+    numbers (outcome uniforms (T+1,), report noise, downlink steps)."""
+
+    sites: Scenario
+    channel: ChannelSpec
+    noise: ChannelNoise
+    u_outcome: FloatArray
+    downlinks: frozenset[int]
+
+
+def _run_agent(
+    spec: AgentSpec,
+    world: _World,
+    horizon: int,
+    seed: np.random.SeedSequence,
+    record: set[int],
+    kept: dict[int, tuple[GaussianMixture, ...]],
+    report_rows: list[tuple[str, int, int, int, int, bool, float]],
+) -> pd.DataFrame:
+    """One agent's run: its steps table; its fused reports appended to ``report_rows`` and
+    its beliefs after the steps in ``record`` put in ``kept``."""
+    sites, channel = world.sites, world.channel
+    probs, psi = sites.label_probs, sites.psi
+    agent = spec.make_agent(
+        sites.contexts, sites.n_labels, sites.preferred_label, channel.fp_rate, psi
+    )
+    fuses = not isinstance(spec.fusion, NoFusion)
+    rng = np.random.default_rng(agent_seed(seed, spec.name))
+    arms = np.empty(horizon, dtype=np.int64)
+    labels = np.empty(horizon, dtype=np.int64)
+    seconds = np.empty(horizon)
+    visits: dict[int, int] = {}
+    pending: dict[int, list[Report]] = {}
+    if 0 in record:
+        kept[0] = agent.beliefs
+    for t in range(1, horizon + 1):
+        tic = time.perf_counter()
+        site = agent.select(rng)
+        seconds[t - 1] = time.perf_counter() - tic
+        label = draw_label(probs[site], world.u_outcome[t])
+        agent.observe(site, label)
+        arms[t - 1], labels[t - 1] = site, label
+        visits[t] = site
+        if t in world.downlinks:
+            for rep in make_reports(channel, sites, world.noise, visits, t):
+                pending.setdefault(rep.step_arrive, []).append(rep)
+        for rep in pending.pop(t, []):
+            if not fuses:
+                continue
+            info = agent.report(rep.site, rep.label)
+            report_rows.append(
+                (
+                    spec.name,
+                    rep.site,
+                    rep.step_ref,
+                    rep.step_arrive,
+                    rep.label,
+                    rep.correct,
+                    np.nan if info.gamma1 is None else info.gamma1,
+                )
+            )
+        if t in record:
+            kept[t] = agent.beliefs
+    return pd.DataFrame(
+        {
+            "agent": spec.name,
+            "t": np.arange(1, horizon + 1, dtype=np.int64),
+            "arm": arms,
+            "label": labels,
+            "reward": (labels == sites.preferred_label).astype(np.int64),
+            "regret": np.cumsum(float(psi.max()) - psi[arms]),
+            "decision_seconds": seconds,
+        }
+    )
+
+
 def simulate(
     scenario: ScenarioSpec | Scenario,
     channel: ChannelSpec,
@@ -88,71 +167,19 @@ def simulate(
     noise = ChannelNoise.draw(
         np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites, channel.reports_per_visit
     )
-    probs = sites.label_probs
     psi = sites.psi
-    psi_star = float(psi.max())
-    downlinks = set(downlink_steps(channel, horizon))
+    downlinks = frozenset(downlink_steps(channel, horizon))
 
     record = {check_int(t, "record_beliefs[]", minimum=0) for t in record_beliefs}
+    world = _World(sites, channel, noise, u_outcome, downlinks)
     beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = {}
     step_frames = []
     report_rows: list[tuple[str, int, int, int, int, bool, float]] = []
     for spec in agents:
-        agent = spec.make_agent(
-            sites.contexts, sites.n_labels, sites.preferred_label, channel.fp_rate, psi
-        )
-        rng = np.random.default_rng(agent_seed(seed, spec.name))
-        arms = np.empty(horizon, dtype=np.int64)
-        labels = np.empty(horizon, dtype=np.int64)
-        seconds = np.empty(horizon)
-        visits: dict[int, int] = {}
-        pending: dict[int, list[Report]] = {}
-        kept = beliefs.setdefault(spec.name, {}) if record else {}
-        if 0 in record:
-            kept[0] = agent.beliefs
-        for t in range(1, horizon + 1):
-            tic = time.perf_counter()
-            site = agent.select(rng)
-            seconds[t - 1] = time.perf_counter() - tic
-            label = draw_label(probs[site], u_outcome[t])
-            agent.observe(site, label)
-            arms[t - 1], labels[t - 1] = site, label
-            visits[t] = site
-            if t in downlinks:
-                for rep in make_reports(channel, sites, noise, visits, t):
-                    pending.setdefault(rep.step_arrive, []).append(rep)
-            for rep in pending.pop(t, []):
-                if spec.fusion == "none":
-                    continue
-                gamma1 = agent.report(rep.site, rep.label)
-                report_rows.append(
-                    (
-                        spec.name,
-                        rep.site,
-                        rep.step_ref,
-                        rep.step_arrive,
-                        rep.label,
-                        rep.correct,
-                        np.nan if gamma1 is None else gamma1,
-                    )
-                )
-            if t in record:
-                kept[t] = agent.beliefs
-        reward = (labels == sites.preferred_label).astype(np.int64)
-        regret = np.cumsum(psi_star - psi[arms])
-        step_frames.append(
-            pd.DataFrame(
-                {
-                    "agent": spec.name,
-                    "t": np.arange(1, horizon + 1, dtype=np.int64),
-                    "arm": arms,
-                    "label": labels,
-                    "reward": reward,
-                    "regret": regret,
-                    "decision_seconds": seconds,
-                }
-            )
-        )
+        kept: dict[int, tuple[GaussianMixture, ...]] = {}
+        step_frames.append(_run_agent(spec, world, horizon, seed, record, kept, report_rows))
+        if record:
+            beliefs[spec.name] = kept
     steps = (
         pd.concat(step_frames, ignore_index=True)
         if step_frames

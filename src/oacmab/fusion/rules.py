@@ -1,0 +1,111 @@
+r"""Fusion rules as components: how an external report enters a belief.
+
+Each rule is a frozen value registered in :data:`FUSIONS` under its short name (the
+``<fusion>`` of an agent name ``'<policy>/<fusion>'``) and has one method,
+``update(mixture, x, label) -> (mixture, FusionInfo)``: the new belief and what the update
+found. The input mixture is never changed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ..component import Component, Registry, param
+from ..mixture import GaussianMixture
+from .naive import naive_posterior
+from .psda import psda_posterior
+
+#: Fusion rules by short name, in the order none, naive, psda.
+FUSIONS: Registry[type[Fusion]] = Registry("fusion")
+
+
+@dataclass(frozen=True)
+class FusionInfo:
+    r"""What one fusion update found.
+
+    Attributes
+    ----------
+    log_evidence : float
+        :math:`\log p(o \mid \text{belief})` of the report under the rule's own likelihood
+        (Laplace): :math:`\log\Lambda` for naive fusion, :math:`\log(FP/F + (1-FP)\Lambda)`
+        for PSDA; NaN when the report was ignored.
+    gamma1 : float or None
+        PSDA's :math:`\gamma_1`, the posterior probability that the report is correct; None for
+        the other rules.
+    weight : float
+        How much of an observation the report counts as for count-based policies: 1 for naive
+        fusion, :math:`\gamma_1` for PSDA, 0 when ignored.
+    """
+
+    log_evidence: float
+    gamma1: float | None
+    weight: float
+
+
+class Fusion(Component):
+    """Base of the fusion rules."""
+
+    def assuming_fp_rate(self, fp_rate: float) -> Fusion:
+        """This rule with the assumed report FP rate ``fp_rate`` (rules that assume none
+        return themselves)."""
+        return self
+
+    def update(
+        self, mixture: GaussianMixture, x: Any, label: Any
+    ) -> tuple[GaussianMixture, FusionInfo]:
+        """Fuse a report that the site of context ``x`` (C,) showed ``label``."""
+        raise NotImplementedError
+
+
+@FUSIONS.register("none")
+@dataclass(frozen=True)
+class NoFusion(Fusion):
+    """Reports are ignored: the belief is returned unchanged."""
+
+    def update(
+        self, mixture: GaussianMixture, x: Any, label: Any
+    ) -> tuple[GaussianMixture, FusionInfo]:
+        return mixture, FusionInfo(math.nan, None, 0.0)
+
+
+@FUSIONS.register("naive")
+@dataclass(frozen=True)
+class NaiveFusion(Fusion):
+    """Reports taken at face value: Bayes' rule on every mixand (:func:`naive_update`)."""
+
+    def update(
+        self, mixture: GaussianMixture, x: Any, label: Any
+    ) -> tuple[GaussianMixture, FusionInfo]:
+        post, log_lambda = naive_posterior(mixture, x, label)
+        return post, FusionInfo(log_lambda, None, 1.0)
+
+
+@FUSIONS.register("psda")
+@dataclass(frozen=True)
+class PSDA(Fusion):
+    r"""Probabilistic semantic data association (Algorithm 1, :func:`psda_update`).
+
+    A report is wrong with probability :math:`FP = p(\zeta=0)` (then uniform over the F
+    labels); the result mixes the prior (weight :math:`\gamma_0`) with the naive posterior
+    (weight :math:`\gamma_1`).
+    """
+
+    fp_rate: float = param(
+        0.0,
+        "FP = p(zeta=0): the assumed probability that a report is wrong (then uniform over F).",
+        ge=0.0,
+        le=1.0,
+    )
+
+    def assuming_fp_rate(self, fp_rate: float) -> PSDA:
+        return dataclasses.replace(self, fp_rate=fp_rate)
+
+    def update(
+        self, mixture: GaussianMixture, x: Any, label: Any
+    ) -> tuple[GaussianMixture, FusionInfo]:
+        post, gamma, log_evidence = psda_posterior(mixture, x, label, self.fp_rate)
+        gamma1 = float(gamma[1])
+        return post, FusionInfo(log_evidence, gamma1, gamma1)
