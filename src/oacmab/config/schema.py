@@ -1,4 +1,4 @@
-"""Experiment configuration: a TOML file validated by pydantic models derived from components.
+"""The config schema: pydantic models derived from the components, loading and hashing.
 
 One config describes a Monte Carlo sweep: a list of scenarios (sites K, context size C, labels F,
 FP rate), the agents (``"<policy>/<fusion>"``) that all face the same sites and outcome stream in
@@ -31,14 +31,10 @@ of a results directory.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import json
-import textwrap
 import tomllib
-import types
-import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
@@ -51,15 +47,15 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from pydantic.fields import FieldInfo
 
-from .agent import IsotropicPrior, Preference
-from .component import ParamError, params_of
-from .errors import ConfigError
-from .fusion import FUSIONS
-from .policy import POLICIES
-from .reduction import REDUCERS
-from .sim.specs import ChannelSpec, ScenarioSpec, parse_agent_name
+from ..agent import IsotropicPrior, Preference
+from ..component import ParamError, params_of
+from ..errors import ConfigError
+from ..fusion import FUSIONS
+from ..policy import POLICIES
+from ..reduction import REDUCERS
+from ..sim.specs import ChannelSpec, ScenarioSpec, parse_agent_name
+from .messages import FieldError, format_validation_error
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from oacmab.sim import ScenarioPlan
@@ -68,8 +64,6 @@ __all__ = [
     "ConfigError",
     "ExperimentConfig",
     "config_hash",
-    "fields_help",
-    "fields_markdown",
     "load_config",
     "parse_config",
 ]
@@ -79,33 +73,6 @@ _T = TypeVar("_T")
 #: Parameters a fusion rule takes from the scenario, not from ``[fusion.<name>]``: the FP rate
 #: it assumes is resolved per scenario (``scenarios[].assumed_fp_rate``, ``belief``, the truth).
 SCENARIO_RESOLVED = frozenset({"fp_rate"})
-
-#: Keys of the flat layout of format 1 and where they went (named in the error message).
-MOVED = {
-    "policy.epsilon": "policy.egreedy.epsilon",
-    "policy.ucb_c": "policy.ucb.c",
-    "policy.softmax_temperature": "policy.softmax.temperature",
-    "policy.aif_selection": "policy.aif.selection",
-    "policy.aif_gamma": "policy.aif.gamma",
-    "policy.efe_renormalize": "policy.aif.renormalize",
-    "belief.reduction": "belief.reducer",
-    "belief.max_components": "reducer.<name>.max_components",
-}
-
-
-class FieldError(ValueError):
-    """A cross-field check failed: ``field`` (dotted, relative to the model) has a bad ``value``.
-
-    Raised inside model validators; :func:`format_validation_error` recovers the field from it, so
-    the one-line message names the field rather than the whole table.
-    """
-
-    def __init__(self, field: str, value: Any, allowed: str, shown: str | None = None) -> None:
-        self.field = field
-        self.value = value
-        self.allowed = allowed
-        self.shown = _show(value) if shown is None else shown
-        super().__init__(f"{field} = {self.shown}: {allowed}")
 
 
 class _Section(BaseModel):
@@ -424,7 +391,7 @@ def parse_config(data: dict[str, Any], source: str | None = None) -> ExperimentC
     try:
         return ExperimentConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source)) from None
+        raise ConfigError(format_validation_error(exc, ExperimentConfig, source)) from None
 
 
 def load_config(path: str | Path) -> ExperimentConfig:
@@ -451,244 +418,3 @@ def config_hash(config: ExperimentConfig) -> str:
     """SHA-256 (hex) of the normalised config as canonical JSON: equal configs, equal hashes."""
     text = json.dumps(config.normalised(), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-# ---- error messages --------------------------------------------------------------------------
-
-
-def _show(value: Any) -> str:
-    """A value as it would be written in TOML, cut to 60 characters."""
-    if isinstance(value, dict):
-        text = "{" + ", ".join(f"{k} = {_show(v)}" for k, v in value.items()) + "}"
-    else:
-        try:
-            text = json.dumps(value)
-        except (TypeError, ValueError):
-            text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _loc_str(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + part
-    return out
-
-
-def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
-    """The pydantic model class holding the field at ``loc`` (for 'unknown field' hints)."""
-    model: Any = ExperimentConfig
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue
-        field = model.model_fields.get(part)
-        if field is None:
-            return None
-        model = _inner_model(field.annotation)
-        if model is None:
-            return None
-    return model if isinstance(model, type) and issubclass(model, BaseModel) else None
-
-
-def _inner_model(annotation: Any) -> type[BaseModel] | None:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in typing.get_args(annotation):
-        found = _inner_model(arg)
-        if found is not None:
-            return found
-    return None
-
-
-_MESSAGES: dict[str, str] = {
-    "int_type": "must be an integer",
-    "int_parsing": "must be an integer",
-    "int_from_float": "must be an integer",
-    "float_type": "must be a number",
-    "float_parsing": "must be a number",
-    "finite_number": "must be a finite number",
-    "bool_type": "must be true or false",
-    "bool_parsing": "must be true or false",
-    "string_type": "must be a string",
-    "list_type": "must be an array",
-    "model_type": "must be a table",
-    "model_attributes_type": "must be a table",
-    "dict_type": "must be a table",
-}
-
-
-def _describe(err: Any) -> str:
-    """``field = value: what is allowed`` for one pydantic error dict."""
-    kind = err["type"]
-    loc = tuple(err["loc"])
-    ctx = err.get("ctx") or {}
-    if kind == "value_error" and isinstance(ctx.get("error"), FieldError):
-        fe = ctx["error"]
-        base = _loc_str(loc)
-        sep = "" if not base or fe.field.startswith("[") else "."
-        return f"{base}{sep}{fe.field} = {fe.shown}: {fe.allowed}"
-    field = _loc_str(loc) or "(top level)"
-    if kind == "missing":
-        model = _model_at(loc)
-        desc = model.model_fields[str(loc[-1])].description if model is not None else None
-        return f"{field}: required field missing" + (f" ({desc.rstrip('.')})" if desc else "")
-    shown = f"{field} = {_show(err.get('input'))}"
-    if kind == "extra_forbidden":
-        moved = MOVED.get(_loc_str(loc))
-        if moved is not None:
-            return f"{shown}: this key moved to {moved} (config sections are per component)"
-        model = _model_at(loc)
-        if model is None:
-            return f"{shown}: unknown field"
-        known = list(model.model_fields)
-        hint = difflib.get_close_matches(str(loc[-1]), known, n=1)
-        where = _loc_str(loc[:-1]) or "the top level"
-        return (
-            f"{shown}: unknown field"
-            + (f" (did you mean {hint[0]}?)" if hint else "")
-            + f"; allowed in {where}: "
-            + ", ".join(known)
-        )
-    if kind in _BOUNDS:
-        model = _model_at(loc)
-        field_info = model.model_fields.get(str(loc[-1])) if model is not None else None
-        rule = _range_text(field_info) if field_info is not None else None
-        if rule is None:
-            rule = f"{_BOUNDS[kind]} {_show(next(iter(ctx.values())))}"
-        return f"{shown}: must be {rule}"
-    if kind == "literal_error":
-        return f"{shown}: must be {ctx.get('expected')}"
-    if kind == "too_short":
-        return f"{shown}: must have at least {ctx.get('min_length')} item(s)"
-    if kind == "string_too_short":
-        return f"{shown}: must not be empty"
-    if kind in _MESSAGES:
-        return f"{shown}: {_MESSAGES[kind]}"
-    msg = str(err.get("msg", kind))
-    return f"{shown}: {msg[:1].lower()}{msg[1:]}"
-
-
-def _range_text(field_info: Any) -> str | None:
-    """``"in [0, 1]"``, ``"> 0"``...: the numeric constraints of a field, or None."""
-    found: dict[str, Any] = {}
-
-    def collect(items: Any) -> None:
-        for item in items:
-            if isinstance(item, FieldInfo):
-                collect(item.metadata)
-            for attr in ("ge", "gt", "le", "lt"):
-                if getattr(item, attr, None) is not None:
-                    found[attr] = getattr(item, attr)
-
-    collect(field_info.metadata)
-    stack = [field_info.annotation]
-    while stack:
-        annotation = stack.pop()
-        if typing.get_origin(annotation) is Annotated:
-            collect(typing.get_args(annotation)[1:])
-        stack.extend(typing.get_args(annotation))
-    low = ("[", found["ge"]) if "ge" in found else ("(", found["gt"]) if "gt" in found else None
-    high = ("]", found["le"]) if "le" in found else (")", found["lt"]) if "lt" in found else None
-    if low and high:
-        return f"in {low[0]}{low[1]:g}, {high[1]:g}{high[0]}"
-    if low:
-        return f"{'>=' if low[0] == '[' else '>'} {low[1]:g}"
-    if high:
-        return f"{'<=' if high[0] == ']' else '<'} {high[1]:g}"
-    return None
-
-
-_BOUNDS = {
-    "greater_than_equal": ">=",
-    "greater_than": ">",
-    "less_than_equal": "<=",
-    "less_than": "<",
-}
-
-
-def format_validation_error(exc: ValidationError, source: str | None = None) -> str:
-    """One line for the first error of ``exc``: field, value and what is allowed."""
-    errors = exc.errors()
-    where = f" (in {source})" if source else ""
-    more = f" [and {len(errors) - 1} more error(s)]" if len(errors) > 1 else ""
-    return f"config error: {_describe(errors[0])}{where}{more}"
-
-
-# ---- documentation ---------------------------------------------------------------------------
-
-
-def _type_name(annotation: Any) -> str:
-    origin = typing.get_origin(annotation)
-    args = typing.get_args(annotation)
-    if origin is Annotated:
-        return _type_name(args[0])
-    if origin is Literal:
-        return "|".join(f"'{a}'" for a in args)
-    if origin in (types.UnionType, typing.Union):
-        inner = [a for a in args if a is not type(None)]
-        return " or ".join(_type_name(a) for a in inner)
-    if origin is list:
-        return f"array of {_type_name(args[0])}"
-    if isinstance(annotation, type):
-        if issubclass(annotation, BaseModel):
-            return "table"
-        return {"int": "integer", "float": "number", "bool": "boolean", "str": "string"}.get(
-            annotation.__name__, annotation.__name__
-        )
-    return str(annotation)
-
-
-def iter_fields() -> Iterator[tuple[str, str, str, str]]:
-    """``(key, type, default, description)`` of every config field, sections in file order.
-
-    Keys are written as in the TOML file: ``horizon``, ``channel.fp_rate``,
-    ``policy.ucb.c``, ``scenarios[].n_sites``. Sub-tables themselves are skipped (their
-    fields are listed).
-    """
-    yield from _walk(ExperimentConfig, "")
-
-
-def _walk(model: type[BaseModel], prefix: str) -> Iterator[tuple[str, str, str, str]]:
-    for name, field in model.model_fields.items():
-        key = f"{prefix}{name}"
-        inner = _inner_model(field.annotation)
-        if inner is not None:
-            sep = "[]." if typing.get_origin(field.annotation) is list else "."
-            yield from _walk(inner, key + sep)
-            continue
-        if field.is_required():
-            default = "required"
-        else:
-            default = "unset" if field.default is None else _show(field.default)
-        yield key, _type_name(field.annotation), default, field.description or ""
-
-
-def fields_markdown() -> str:
-    """The config field table of the documentation (markdown)."""
-    lines = ["| field | type | default | meaning |", "| --- | --- | --- | --- |"]
-    for key, kind, default, desc in iter_fields():
-        kind_md = kind.replace("|", " \\| ")
-        lines.append(f"| `{key}` | {kind_md} | {default} | {desc} |")
-    return "\n".join(lines) + "\n"
-
-
-def fields_help() -> str:
-    """Plain-text description of every config field, for ``oacmab run --help``."""
-    out = ["config file fields (TOML; [[scenarios]] is an array of tables):"]
-    current = None
-    for key, kind, default, desc in iter_fields():
-        section, _, short = key.rpartition(".")
-        if section != current:
-            current = section
-            if not section:
-                out.append("  top level")
-            elif section == "scenarios[]":
-                out.append("  [[scenarios]] (one table per scenario)")
-            else:
-                out.append(f"  [{section}]")
-        out.append(f"    {short} ({kind}; {default})")
-        out += textwrap.wrap(desc, width=88, initial_indent=" " * 8, subsequent_indent=" " * 8)
-    return "\n".join(out)
