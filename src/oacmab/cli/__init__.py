@@ -22,9 +22,11 @@ from .common import EXIT_INTERRUPTED, EXIT_USAGE, Parser, fail, missing_extra
 
 def _add_run(sub: Any) -> None:
     from .run import add_run, add_summary
+    from .verify import add_verify
 
     add_run(sub)
     add_summary(sub)
+    add_verify(sub)
 
 
 def _add_reproduce(sub: Any) -> None:

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import textwrap
-from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .common import PROGRESS, add_execution_arguments, fail, guarded
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    import pandas as pd
 
 
 def add_run(sub: Any) -> None:
@@ -20,9 +21,11 @@ def add_run(sub: Any) -> None:
         help="run (or resume) the Monte Carlo sweep of a TOML config",
         description=textwrap.fill(
             "Run every scenario x run of CONFIG into DIR: one Parquet file pair per finished run "
-            "(DIR/runs/sNNN_rNNNNN/{steps,reports}.parquet) and DIR/manifest.json. Running the "
-            "same command again resumes, skipping finished runs; a DIR holding results of a "
-            "different config is refused.",
+            "(DIR/runs/sNNN_rNNNNN/{steps,reports}.parquet, with integrity.json) and "
+            "DIR/manifest.json. Running the same command again resumes: finished runs are "
+            "checked and skipped, damaged ones moved to DIR/quarantine and recomputed. More runs "
+            "or scenarios appended at the end extend DIR; any other change of the config is "
+            "refused.",
             width=88,
         ),
         epilog=fields_help(),
@@ -31,7 +34,25 @@ def add_run(sub: Any) -> None:
     parser.add_argument("config", metavar="CONFIG.toml", help="experiment config (TOML)")
     parser.add_argument("--out", "-o", metavar="DIR", required=True, help="results directory")
     add_execution_arguments(parser)
+    parser.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        type=_memory,
+        default="50%",
+        help="refuse a sweep whose estimated peak memory is above SIZE (e.g. 8G, 500M, 40%%, "
+        "or none); default: 50%% of the machine's memory",
+    )
     parser.set_defaults(handler=_cmd_run)
+
+
+def _memory(text: str) -> int | None:
+    from oacmab.runner.resources import parse_memory
+
+    try:
+        return parse_memory(text)
+    except ValueError as exc:
+        message = str(exc).removeprefix(f"--max-memory {text!r}: ")
+        raise argparse.ArgumentTypeError(message) from None
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -48,7 +69,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.executor == "dask":
             executor = make_executor("dask", workers=args.workers, scheduler=args.scheduler)
         report = run_sweep(
-            config, args.out, executor, workers=args.workers, progress=PROGRESS[args.progress]
+            config,
+            args.out,
+            executor,
+            workers=args.workers,
+            progress=PROGRESS[args.progress],
+            max_memory=args.max_memory,
         )
         sys.stderr.write(f"oacmab: {report.line()}\n")
         return 0
@@ -70,67 +96,44 @@ def add_summary(sub: Any) -> None:
     parser.set_defaults(handler=_cmd_summary)
 
 
-def summary_table(directory: str) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of ``oacmab summary``: scenario, agent, runs, regret mean, s.e."""
-    from oacmab.storage import load_final_regret, read_manifest
+def summary_table(directory: str) -> pd.DataFrame:
+    """``oacmab summary``'s table: scenario, agent, runs, regret(T) mean, s.e. (pandas
+    ``mean`` and ``sem``, the sample standard deviation over sqrt(n); NaN for one run)."""
+    from oacmab.storage import load_final_regret
 
-    manifest = read_manifest(directory)
     final = load_final_regret(directory)
-    runs = manifest["config"]["runs"]
-    header = ["scenario", "agent", "runs", "regret(T) mean", "s.e."]
-    rows: list[list[str]] = []
-    groups = final.groupby(["scenario", "agent"], sort=False)["regret"]
-    for (scenario, agent), values in groups:
-        n = int(values.size)
-        mean = float(values.mean())
-        se = float(values.std(ddof=1)) / math.sqrt(n) if n > 1 else math.nan
-        rows.append(
-            [
-                str(scenario),
-                str(agent),
-                f"{n}" if n == runs else f"{n}/{runs}",
-                f"{mean:.3f}",
-                "-" if math.isnan(se) else f"{se:.3f}",
-            ]
-        )
-    return header, rows
+    return (
+        final.groupby(["scenario", "agent"], sort=False)["regret"]
+        .agg(runs="size", mean="mean", se="sem")
+        .reset_index()
+    )
 
 
-def format_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A plain aligned table: text columns left-aligned, numeric ones right-aligned."""
-    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(header)]
-    numeric = [all(_is_number(r[i]) for r in rows) and bool(rows) for i in range(len(header))]
+def format_summary(table: pd.DataFrame, runs: int) -> str:
+    """``table`` as aligned text (``DataFrame.to_string``): text columns left, numbers right;
+    an incomplete scenario shows ``n/runs``, a missing standard error ``-``."""
+    import pandas as pd
 
-    def line(cells: Sequence[str]) -> str:
-        parts = [
-            c.rjust(w) if num else c.ljust(w)
-            for c, w, num in zip(cells, widths, numeric, strict=True)
-        ]
-        return "  ".join(parts).rstrip()
-
-    rule = "  ".join("-" * w for w in widths)
-    return "\n".join([line(header), rule, *(line(r) for r in rows)])
-
-
-def _is_number(text: str) -> bool:
-    if text == "-":
-        return True
-    try:
-        float(text.split("/")[0])
-    except ValueError:
-        return False
-    return True
+    text = {c: table[c].astype(str) for c in ("scenario", "agent")}
+    widths = {c: max(len(c), int(v.str.len().max())) for c, v in text.items()}
+    shown = pd.DataFrame(
+        {
+            **{c: v.str.ljust(widths[c]) for c, v in text.items()},
+            "runs": [f"{n}" if n == runs else f"{n}/{runs}" for n in table["runs"]],
+            "regret(T) mean": table["mean"].map("{:.3f}".format),
+            "s.e.": table["se"].map(lambda v: "-" if pd.isna(v) else f"{v:.3f}"),
+        }
+    )
+    header = {c: c.ljust(widths[c]) for c in widths}
+    return shown.rename(columns=header).to_string(index=False)
 
 
 def _cmd_summary(args: argparse.Namespace) -> int:
-    from oacmab.storage import ResultsError, finished_runs, read_manifest
+    from oacmab.storage import finished_runs, read_manifest
 
-    try:
-        manifest = read_manifest(args.directory)
-        header, rows = summary_table(args.directory)
-    except ResultsError as exc:
-        return fail(str(exc))
-    if not rows:
+    manifest = read_manifest(args.directory)
+    table = summary_table(args.directory)
+    if table.empty:
         return fail(f"{args.directory}: no finished runs yet")
     config = manifest["config"]
     n_done = len(finished_runs(args.directory))
@@ -140,7 +143,5 @@ def _cmd_summary(args: argparse.Namespace) -> int:
         f"root seed {config['root_seed']}, oacmab {manifest.get('oacmab_version', '?')}"
     )
     print("cumulative pseudo-regret at t = T: mean and standard error over runs")
-    print(format_table(header, rows))
+    print(format_summary(table, int(config["runs"])))
     return 0
-
-

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from oacmab.atomic import storage_error
+from oacmab.atomic import storage_error, umask
 from oacmab.storage import (
     MANIFEST,
     QUARANTINE,
@@ -183,7 +183,7 @@ def _locked(directory: Path) -> Iterator[None]:
     the process dies)."""
     from filelock import FileLock, Timeout
 
-    lock = FileLock(str(directory / LOCK), timeout=0, mode=0o666)
+    lock = FileLock(str(directory / LOCK), timeout=0, mode=0o666 & ~umask())
     try:
         lock.acquire()
     except Timeout:
@@ -430,6 +430,9 @@ def adopt(directory: str | Path, config: Any) -> tuple[dict[str, Any], list[str]
             deep=True,
         )
         problems = [f"{p.name}: {why}" for p, why in scan.damaged + scan.stray]
+        for path, why in scan.damaged:
+            if "(horizon x agents)" in why:
+                raise ResultsError(f"{path}: {why}: {directory} is not a sweep of this config")
         names = [name for name, _ in SCENARIO_COLUMNS]
         plans: dict[int, Any] = {}
         for (s, r), path in scan.ok.items():

@@ -150,7 +150,10 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     except FileNotFoundError:
         if not Path(directory).is_dir():
             raise ResultsError(f"{directory}: no such directory") from None
-        raise ResultsError(f"{directory}: not a results directory (no {MANIFEST})") from None
+        raise ResultsError(
+            f"{directory}: not a results directory (no {MANIFEST}; if it was lost, "
+            f"`oacmab verify {directory} --adopt CONFIG` re-creates it)"
+        ) from None
     except (OSError, ValueError) as exc:
         raise ResultsError(f"{path}: unreadable manifest: {exc}") from None
     if not isinstance(data, dict) or "config_hash" not in data or "config" not in data:
