@@ -334,3 +334,90 @@ def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
     n_done = len(finished_runs(out))
     assert 1 <= n_done < 60
     assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
+
+
+# ---- growing a sweep, resource guards ---------------------------------------------------------
+
+
+def test_growing_5_to_8_runs_equals_a_fresh_8_run_sweep(tmp_path: Path) -> None:
+    out = tmp_path / "grown"
+    run_sweep(config(runs=5), out, InProcessExecutor())
+    before = json.loads((out / "manifest.json").read_text())
+    report = run_sweep(config(runs=8), out, InProcessExecutor())
+    assert report.grown and (report.total, report.skipped, report.completed) == (16, 10, 6)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config_hash"] == config_hash(config(runs=8))
+    assert manifest["config"]["runs"] == 8 and manifest["created"] == before["created"]
+    assert manifest["history"][0]["config_hash"] == before["config_hash"]
+    run_sweep(config(runs=8), tmp_path / "fresh", InProcessExecutor())
+    pd.testing.assert_frame_equal(
+        comparable(load_results(out)), comparable(load_results(tmp_path / "fresh"))
+    )
+    pd.testing.assert_frame_equal(load_reports(out), load_reports(tmp_path / "fresh"))
+
+
+def test_appending_a_scenario_extends_the_sweep(tmp_path: Path) -> None:
+    data = tiny_config()
+    third = {"name": "wide", "n_sites": 5, "n_context": 2, "n_labels": 3}
+    run_sweep(parse_config(data), tmp_path / "grown", InProcessExecutor())
+    longer = parse_config(tiny_config(scenarios=[*data["scenarios"], third]))
+    report = run_sweep(longer, tmp_path / "grown", InProcessExecutor())
+    assert report.grown and (report.skipped, report.completed) == (6, 3)
+    run_sweep(longer, tmp_path / "fresh", InProcessExecutor())
+    pd.testing.assert_frame_equal(
+        comparable(load_results(tmp_path / "grown")), comparable(load_results(tmp_path / "fresh"))
+    )
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"horizon": 13}, "horizon"),
+        ({"runs": 2}, "runs: 2 vs 3"),
+        ({"agents": ["aif/psda", "ts/naive"]}, "agents"),
+        ({"root_seed": 8}, "root_seed"),
+        ({"channel": {"fp_rate": 0.3, "downlink_interval": 3, "report_delay": 1}}, "channel"),
+        (
+            {"scenarios": [tiny_config()["scenarios"][1], tiny_config()["scenarios"][0]]},
+            "scenarios[0]",
+        ),
+        ({"scenarios": [tiny_config()["scenarios"][0]]}, "scenarios: 1 entries vs 2"),
+    ],
+)
+def test_changes_that_alter_finished_runs_are_refused(
+    tmp_path: Path, change: dict[str, object], field: str
+) -> None:
+    run_sweep(config(), tmp_path, InProcessExecutor())
+    manifest = (tmp_path / "manifest.json").read_text()
+    with pytest.raises(SweepError, match="different config") as info:
+        run_sweep(config(**change), tmp_path, InProcessExecutor())
+    assert field in str(info.value) and "\n" not in str(info.value)
+    assert (tmp_path / "manifest.json").read_text() == manifest
+
+
+def test_tasks_are_generated_lazily() -> None:
+    from itertools import islice
+
+    from oacmab.runner import iter_tasks
+
+    huge = config(runs=100_000_000)
+    tic = time.perf_counter()
+    first = [t.key for t in islice(iter_tasks(huge, done={(0, 1)}), 3)]
+    assert first == [(0, 0), (0, 2), (0, 3)]
+    assert time.perf_counter() - tic < 5
+
+
+def test_a_sweep_above_the_memory_limit_is_refused_before_it_starts(tmp_path: Path) -> None:
+    from oacmab.runner import MemoryLimitError, estimate_peak_memory
+
+    small = estimate_peak_memory(config(), 2)
+    assert 0 < small < 2 * 2**30
+    wide = tiny_config(scenarios=[{"name": "wide", "n_sites": 5, "n_context": 5000, "n_labels": 4}])
+    assert estimate_peak_memory(parse_config(wide), 1) > 100 * 2**30
+    with pytest.raises(MemoryLimitError, match="above the limit") as info:
+        run_sweep(parse_config(wide), tmp_path / "wide", InProcessExecutor())
+    assert "\n" not in str(info.value)
+    with pytest.raises(MemoryLimitError, match=r"above the limit of 1\.0 MiB"):
+        run_sweep(config(runs=100_000_000), tmp_path / "many", max_memory=2**20)
+    assert not (tmp_path / "many" / "manifest.json").exists()
+    assert not (tmp_path / "wide" / "manifest.json").exists()

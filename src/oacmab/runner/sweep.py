@@ -350,21 +350,21 @@ def run_sweep(
     except OSError as exc:
         raise storage_error(exc, directory, "create the output directory") from exc
     start = time.perf_counter()
+    total = len(config.scenarios) * int(config.runs)
+    n_workers = min(workers or default_workers(), total)
+    limit = default_memory_limit() if max_memory == "default" else max_memory
+    check_memory(config, n_workers, None if isinstance(limit, str) else limit)
     with _locked(directory):
         _, grown = prepare_directory(directory, config)
         check_writable(directory)
         clean_temporary(directory)
         done, moved = repair(directory, config, stream)
-        total = len(config.scenarios) * int(config.runs)
         skipped = len(done)
         remaining = total - skipped
         completed = 0
         if remaining:
-            n_workers = min(workers or default_workers(), remaining)
-            limit = default_memory_limit() if max_memory == "default" else max_memory
-            check_memory(config, n_workers, limit if not isinstance(limit, str) else None)
             if executor is None:
-                executor = make_executor("local", workers=n_workers)
+                executor = make_executor("local", workers=min(n_workers, remaining))
             stop = threading.Event()
             tasks = iter_tasks(config, done, stop)
             bar = _progress(total, skipped, progress, stream)
