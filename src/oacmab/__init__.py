@@ -15,7 +15,7 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 from .agent import Agent
-from .fusion import PSDA, NaiveFusion, NoFusion, naive_update, psda_update
+from .fusion import PSDA, NaiveFusion, NoFusion, naive_update, negative_update, psda_update
 from .mixture import GaussianMixture
 from .policy import expected_free_energy, preference_vector
 from .reduction import Runnalls, Salmond, runnalls_reduce, salmond_reduce
@@ -52,6 +52,7 @@ __all__ = [
     "load_reports",
     "load_results",
     "naive_update",
+    "negative_update",
     "preference_vector",
     "psda_update",
     "runnalls_reduce",

@@ -18,7 +18,7 @@ from __future__ import annotations
 import io
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,17 @@ import numpy as np
 
 from .._validate import as_float_array, check_int, check_labels
 from ..atomic import atomic_write
-from ..fusion import FUSIONS, PSDA, Fusion, FusionInfo, NaiveFusion
+from ..fusion import (
+    FUSIONS,
+    PSDA,
+    REPORTERS,
+    Fusion,
+    FusionInfo,
+    GivenFP,
+    NaiveFusion,
+    Reporter,
+    check_negative_labels,
+)
 from ..mixture import GaussianMixture
 from ..policy import POLICIES, ActiveInference, Decision, DecisionView, Oracle, Policy
 from ..reduction import REDUCERS, Reducer, Runnalls
@@ -62,6 +72,10 @@ class Agent:
         :math:`p_{ev}(o)` (``epsilon`` = 0.01 on every :math:`o \\ne f_p`).
     true_psi : array (K,) or None
         The true :math:`\\psi_k` (simulations only; required by the oracle policy).
+    reporters : mapping of str to Reporter, or None
+        The declared reporters by name (:mod:`oacmab.fusion.reporters`: ``GivenFP(fp_rate)``
+        or ``LearnedFP(a, b, quantile)``); every report then names its reporter and PSDA
+        assumes that reporter's FP. None: one anonymous source with the fusion rule's FP.
     """
 
     def __init__(
@@ -75,6 +89,7 @@ class Agent:
         prior: IsotropicPrior | GaussianMixture | Sequence[GaussianMixture] | None = None,
         preference: Preference | None = None,
         true_psi: Any = None,
+        reporters: Mapping[str, Reporter] | None = None,
     ) -> None:
         ctx = as_float_array(contexts, "contexts", ndim=2)
         n_sites, n_ctx = ctx.shape
@@ -103,6 +118,9 @@ class Agent:
             )
         if isinstance(self.policy, Oracle) and self.true_psi is None:
             raise ValueError("the oracle policy needs true_psi (simulations only)")
+        #: The declared reporters by name, each with its current reliability (empty: one
+        #: anonymous source). Learned reporters are replaced by their updated values.
+        self.reporters: dict[str, Reporter] = _check_reporters(reporters)
 
     # ----------------------------------------------------------------------------- loop
     @property
@@ -154,20 +172,62 @@ class Agent:
         self.n_steps += 1
         return info
 
-    def report(self, site: int, label: int) -> FusionInfo:
+    def report(
+        self, site: int, label: Any, reporter: str | None = None, negative: bool = False
+    ) -> FusionInfo:
         """Fuse an external report that ``site`` showed ``label`` with the fusion rule.
 
+        ``negative=True``: the report says the site does *not* show ``label`` (one label, or a
+        sequence of labels it shows none of; :mod:`oacmab.fusion.negative`). ``reporter``: who
+        sent it, one of the declared :attr:`reporters` (required when reporters are declared,
+        not allowed otherwise); PSDA then assumes that reporter's FP and a learned reporter's
+        reliability is updated from :math:`\\gamma_1`.
+
         Returns the rule's :class:`~oacmab.fusion.FusionInfo` (``gamma1``, the probability
-        that the report is correct, under PSDA). The report counts ``info.weight`` of an
-        observation for the count-based policies (1 naive, :math:`\\gamma_1` PSDA, 0 none).
+        that the report is correct, under PSDA). A positive report counts ``info.weight`` of
+        an observation for the count-based policies (1 naive, :math:`\\gamma_1` PSDA, 0 none);
+        a negative report counts ``info.weight`` of a failure if it names the preferred label
+        and nothing otherwise (it does not say which other label the site shows).
         """
-        k, f = self._site_label(site, label)
-        belief, info = self.fusion.update(self.beliefs[k], self.contexts[k], f)
+        fusion, name = self._fusion_for(reporter)
+        if negative:
+            k, _ = self._site_label(site, 0)
+            named = check_negative_labels(label, self.n_labels)
+            belief, info = fusion.update(self.beliefs[k], self.contexts[k], named, negative=True)
+        else:
+            k, f = self._site_label(site, label)
+            belief, info = fusion.update(self.beliefs[k], self.contexts[k], f)
         if belief is not self.beliefs[k]:
             self._replace(k, belief)
-        self.counts[k] += info.weight
-        self.successes[k] += info.weight * float(f == self.preferred_label)
+        if name is not None:
+            self.reporters[name] = self.reporters[name].learn(info.gamma1)
+        if not negative:
+            self.counts[k] += info.weight
+            self.successes[k] += info.weight * float(f == self.preferred_label)
+        elif self.preferred_label in named:
+            self.counts[k] += info.weight
         return info
+
+    def _fusion_for(self, reporter: str | None) -> tuple[Fusion, str | None]:
+        """The fusion rule for a report of ``reporter`` (with its FP) and its checked name."""
+        if not self.reporters:
+            if reporter is not None:
+                raise ValueError(
+                    f"reporter = {reporter!r}: this agent declares no reporters (pass "
+                    "reporters={name: GivenFP(...) or LearnedFP(...)} to Agent)"
+                )
+            return self.fusion, None
+        if not isinstance(reporter, str) or reporter not in self.reporters:
+            raise ValueError(
+                f"reporter = {reporter!r}: not a declared reporter; declared: "
+                + ", ".join(repr(n) for n in self.reporters)
+            )
+        fp = self.reporters[reporter].fp_rate_estimate()
+        return self.fusion.assuming_fp_rate(fp), reporter
+
+    def reporter_fp_rates(self) -> dict[str, float]:
+        """The FP rate PSDA assumes for each declared reporter's next report."""
+        return {name: r.fp_rate_estimate() for name, r in self.reporters.items()}
 
     # ------------------------------------------------------------------------ save/load
     def _meta(self) -> dict[str, Any]:
@@ -187,6 +247,11 @@ class Agent:
             "reducer": self.reducer.to_dict(),
             "preference": self.preference_settings.params(),
             "n_steps": self.n_steps,
+            **(
+                {"reporters": {n: r.to_dict() for n, r in self.reporters.items()}}
+                if self.reporters
+                else {}
+            ),
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -267,6 +332,27 @@ def _component(value: Any, default: Any, base: type, role: str, registry: Any) -
     )
 
 
+def _check_reporters(reporters: Any) -> dict[str, Reporter]:
+    if reporters is None:
+        return {}
+    if not isinstance(reporters, Mapping):
+        raise TypeError(
+            f"reporters must be a mapping of name to Reporter, got {type(reporters).__name__}"
+        )
+    out: dict[str, Reporter] = {}
+    for name, value in reporters.items():
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"reporters: every name must be a non-empty string, got {name!r}")
+        if not isinstance(value, Reporter):
+            raise TypeError(
+                f"reporters[{name!r}] must be a Reporter (GivenFP, LearnedFP), got {value!r}"
+            )
+        if isinstance(value, GivenFP) and value.fp_rate is None:
+            raise ValueError(f"reporters[{name!r}].fp_rate must be set")
+        out[name] = value
+    return out
+
+
 def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:
     if prior is None or isinstance(prior, IsotropicPrior):
         return ((prior or IsotropicPrior()).mixture(dim),) * n_sites
@@ -318,6 +404,11 @@ def _load(path: Path) -> Agent:
                 "reducer": REDUCERS.from_dict(meta["reducer"]),
                 "preference": Preference(**meta["preference"]),
             }
+            if "reporters" in meta:  # optional: agents with declared reporters
+                reporters = meta["reporters"]
+                if not isinstance(reporters, dict):
+                    raise ValueError("reporters must be a table of name: reporter")
+                parts["reporters"] = {n: REPORTERS.from_dict(r) for n, r in reporters.items()}
         elif fmt == _FORMAT_1:
             parts = _components_v1(meta)
         else:

@@ -2,8 +2,9 @@ r"""Fusion rules as components: how an external report enters a belief.
 
 Each rule is a frozen value registered in :data:`FUSIONS` under its short name (the
 ``<fusion>`` of an agent name ``'<policy>/<fusion>'``) and has one method,
-``update(mixture, x, label) -> (mixture, FusionInfo)``: the new belief and what the update
-found. The input mixture is never changed.
+``update(mixture, x, label, negative=False) -> (mixture, FusionInfo)``: the new belief and
+what the update found (``negative=True``: a report that the site does not show ``label``). The
+input mixture is never changed.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 from ..component import Component, Registry, param
 from ..mixture import GaussianMixture
 from .naive import naive_posterior
+from .negative import negative_posterior, psda_negative_posterior
 from .psda import psda_posterior
 
 #: Fusion rules by short name, in the order none, naive, psda.
@@ -54,9 +56,11 @@ class Fusion(Component):
         return self
 
     def update(
-        self, mixture: GaussianMixture, x: Any, label: Any
+        self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
-        """Fuse a report that the site of context ``x`` (C,) showed ``label``."""
+        """Fuse a report that the site of context ``x`` (C,) showed ``label``; with
+        ``negative=True`` a report that it did not show ``label`` (one label, or a sequence of
+        labels it showed none of: :mod:`oacmab.fusion.negative`)."""
         raise NotImplementedError
 
 
@@ -66,7 +70,7 @@ class NoFusion(Fusion):
     """Reports are ignored: the belief is returned unchanged."""
 
     def update(
-        self, mixture: GaussianMixture, x: Any, label: Any
+        self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
         return mixture, FusionInfo(math.nan, None, 0.0)
 
@@ -77,9 +81,12 @@ class NaiveFusion(Fusion):
     """Reports taken at face value: Bayes' rule on every mixand (:func:`naive_update`)."""
 
     def update(
-        self, mixture: GaussianMixture, x: Any, label: Any
+        self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
-        post, log_lambda = naive_posterior(mixture, x, label)
+        if negative:
+            post, log_lambda = negative_posterior(mixture, x, label)
+        else:
+            post, log_lambda = naive_posterior(mixture, x, label)
         return post, FusionInfo(log_lambda, None, 1.0)
 
 
@@ -104,8 +111,9 @@ class PSDA(Fusion):
         return dataclasses.replace(self, fp_rate=fp_rate)
 
     def update(
-        self, mixture: GaussianMixture, x: Any, label: Any
+        self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
-        post, gamma, log_evidence = psda_posterior(mixture, x, label, self.fp_rate)
+        rule = psda_negative_posterior if negative else psda_posterior
+        post, gamma, log_evidence = rule(mixture, x, label, self.fp_rate)
         gamma1 = float(gamma[1])
         return post, FusionInfo(log_evidence, gamma1, gamma1)
