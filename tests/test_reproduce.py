@@ -13,12 +13,15 @@ import pandas as pd
 import pytest
 
 from oacmab import load_reports, load_results
+from oacmab.analysis import HELD_SIGN, HELD_SIGNIFICANT, NOT_HELD
 from oacmab.reproduce import EXPERIMENTS, ExecutorChoice, ReproduceError, redraw, reproduce
+from oacmab.reproduce.report import STATEMENTS
 
 FIGURES = {
     "human-benefit": ["result_1"],
     "site-transitions": ["pulled_arm_transition"],
     "varying-fp": ["varying_FP"],
+    "assumed-fp": [],
     "posterior-transitions": ["estimates_transitions"],
     "asymptotic": ["asymptotic", "hist"],
 }
@@ -55,7 +58,7 @@ def test_every_experiment_runs_end_to_end(reproduced) -> None:
     for stems in FIGURES.values():
         for stem in stems:
             _check_figure(out / "figures" / stem)
-    for name in ("human-benefit", "site-transitions", "varying-fp", "asymptotic"):
+    for name in ("human-benefit", "site-transitions", "varying-fp", "assumed-fp", "asymptotic"):
         steps = load_results(out / name)
         assert set(steps.t) == set(range(1, 13))
         assert steps.groupby(["scenario", "agent"]).run.nunique().eq(3).all()
@@ -69,10 +72,147 @@ def test_every_experiment_runs_end_to_end(reproduced) -> None:
     assert set(marg.agent) == {"aif/psda", "aif/naive", "aif/none"}
     assert np.allclose(marg.groupby(["agent", "t", "param"]).weight.sum(), 1.0)
     report = (out / "report.md").read_text()
-    for claim in ("Claim 1", "Claim 2", "Claim 3", "Claim 4"):
-        assert claim in report
     assert "Not checked" not in report
     assert "wall time" in report
+
+
+def _sections(report: str) -> dict[str, str]:
+    parts = report.split("\n## ")
+    return {p.splitlines()[0]: p for p in parts[1:]}
+
+
+def test_report_has_every_statement_with_its_table(reproduced) -> None:
+    out, _ = reproduced
+    sections = _sections((out / "report.md").read_text())
+    for number, (_, heading) in enumerate(STATEMENTS, start=1):
+        match = [h for h in sections if h.startswith(f"Statement {number}: {heading} (")]
+        assert len(match) == 1, f"no section for statement {number}: {heading}"
+        body = sections[match[0]]
+        # the heading gives the horizon and runs actually used (here T = 12, 3 runs)
+        assert "T = 12" in match[0] and "3 runs" in match[0], match[0]
+        verdicts = [ln for ln in body.splitlines() if ln.startswith("**Verdict: ")]
+        assert len(verdicts) == 1
+        assert any(v in verdicts[0] for v in (HELD_SIGNIFICANT, HELD_SIGN, NOT_HELD))
+        table = [ln for ln in body.splitlines() if ln.startswith("| ")]
+        assert len(table) >= 3, f"statement {number} has no table beside its verdict"
+    # the tables carry mean, s.e., n and both one-sided tests with Holm's correction
+    psda = sections[next(h for h in sections if h.startswith("Statement 5:"))]
+    assert "p paired t" in psda and "p Wilcoxon" in psda and "Holm p" in psda
+    ranks = sections[next(h for h in sections if h.startswith("Statement 3:"))]
+    assert "Rank of each method" in ranks and ranks.count("| K") >= 4 + 24
+    bimodal = sections[next(h for h in sections if h.startswith("Statement 10:"))]
+    assert "dip p" in bimodal and "BIC" in bimodal and "Sarle" in bimodal
+    summary = sections["Summary"]
+    assert summary.count("\n| ") == 1 + 1 + len(STATEMENTS)  # header, rule, one per statement
+
+
+def test_final_regrets_file_matches_the_stored_runs(reproduced) -> None:
+    out, _ = reproduced
+    finals = pd.read_parquet(out / "final_regrets.parquet")
+    assert not finals.duplicated(["experiment", "scenario", "agent", "run"]).any()
+    assert set(finals.experiment) == set(EXPERIMENTS)
+    for name in ("human-benefit", "site-transitions", "varying-fp", "assumed-fp", "asymptotic"):
+        steps = load_results(out / name)
+        last = steps[steps.t == steps.t.max()][["scenario", "agent", "run", "regret"]]
+        mine = finals[finals.experiment == name]
+        assert len(mine) == len(last) == steps.groupby(["scenario", "agent", "run"]).ngroups
+        joined = last.merge(mine, on=["scenario", "agent", "run"], validate="one_to_one")
+        np.testing.assert_array_equal(joined.regret.to_numpy(), joined.final_regret.to_numpy())
+        manifest = json.loads((out / name / "manifest.json").read_text())
+        assert (mine.root_seed == manifest["config"]["root_seed"]).all()
+        assert (mine.horizon == 12).all()
+    # varying-fp and assumed-fp: one seed group, and the same root seed
+    vf = finals[finals.experiment == "varying-fp"]
+    af = finals[finals.experiment == "assumed-fp"]
+    assert set(vf.seed_index) == {0} and set(af.seed_index) == {0}
+    assert set(vf.root_seed) == set(af.root_seed)
+    hb = finals[finals.experiment == "human-benefit"]
+    assert sorted(set(hb.seed_index)) == [0, 1, 2, 3]
+    post = finals[finals.experiment == "posterior-transitions"]
+    assert len(post) == 3 and set(post.run) == {0}
+
+
+def test_varying_fp_panels_share_sites_and_outcomes(reproduced) -> None:
+    """Common random numbers across the FP panels: agents that ignore the reports make the
+    same choices and see the same outcomes at every FP, so the sites and the lander's outcome
+    stream of run r are the same; the reports differ only through the FP threshold."""
+    out, _ = reproduced
+    steps = load_results(out / "varying-fp")
+    cols = ["agent", "run", "t", "arm", "label", "regret"]
+    by_fp = {
+        fp: g[g.agent.str.endswith("/none")][cols].reset_index(drop=True)
+        for fp, g in steps.groupby("fp_rate")
+    }
+    assert len(by_fp) == 3
+    first = next(iter(by_fp.values()))
+    for frame in by_fp.values():
+        pd.testing.assert_frame_equal(frame, first)
+    # the same seeds: run r's sites are the same at every FP (drawn from the same child seed)
+    from oacmab.runner.tasks import run_seed
+    from oacmab.sim.scenario import sample_scenario
+    from oacmab.sim.simulate import _child  # the simulator's own seed derivation
+    from oacmab.sim.specs import ScenarioSpec
+
+    manifest = json.loads((out / "varying-fp" / "manifest.json").read_text())
+    root = manifest["config"]["root_seed"]
+    spec = ScenarioSpec(n_sites=5, n_context=3, n_labels=4)
+    for run in range(3):
+        seed = run_seed(root, 0, run)
+        sites = sample_scenario(np.random.default_rng(_child(seed, 0)), spec)
+        for fp, g in steps[steps.agent == "aif/none"].groupby("fp_rate"):
+            r = g[g.run == run].sort_values("t")
+            regret = np.cumsum(sites.psi.max() - sites.psi[r.arm.to_numpy()])
+            np.testing.assert_allclose(r.regret.to_numpy(), regret, err_msg=f"FP {fp}")
+    # reports of the same (agent, run, visit) differ only by the FP threshold: a report that is
+    # correct at a higher FP is correct at a lower one, and equal correctness gives equal labels
+    reports = load_reports(out / "varying-fp")
+    key = ["agent", "run", "step_ref", "site"]
+    lo = reports[reports.fp_rate == 0.2].set_index(key)
+    hi = reports[reports.fp_rate == 0.6].set_index(key)
+    both = pd.merge(lo, hi, left_index=True, right_index=True, suffixes=("_lo", "_hi"))
+    assert len(both) > 0
+    assert (~both.correct_hi | both.correct_lo).all()
+    same = both.correct_lo == both.correct_hi
+    assert (both.label_lo[same] == both.label_hi[same]).all()
+
+
+def test_importing_plots_changes_no_matplotlib_state() -> None:
+    code = (
+        "import matplotlib, json\n"
+        "before = (matplotlib.get_backend(), dict(matplotlib.rcParams))\n"
+        "import oacmab.plots, oacmab.reproduce\n"
+        "after = (matplotlib.get_backend(), dict(matplotlib.rcParams))\n"
+        "changed = [k for k in before[1] if str(before[1][k]) != str(after[1][k])]\n"
+        "print(json.dumps([before[0] == after[0], changed]))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    same_backend, changed = json.loads(done.stdout.strip().splitlines()[-1])
+    assert same_backend and changed == []
+
+
+def test_figures_use_their_style_only_inside(tmp_path: Path) -> None:
+    import matplotlib
+
+    from oacmab.plots import plot_final_histogram, save_figure
+    from oacmab.plots.figures import STYLE
+
+    before = dict(matplotlib.rcParams)
+    finals = pd.DataFrame(
+        {
+            "agent": ["aif/psda"] * 20 + ["ts/psda"] * 20,
+            "final_regret": np.random.default_rng(0).gamma(2.0, 5.0, 40),
+            "horizon": 50,
+            "fp_rate": 0.0,
+        }
+    )
+    fig = plot_final_histogram(finals, ["aif/psda", "ts/psda"])
+    ax = fig.axes[0]
+    assert ax.xaxis.label.get_fontsize() == STYLE["axes.labelsize"]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["AIF (w/ human), n=20", "TS (w/ human), n=20"]  # not "PSDA" at FP = 0
+    save_figure(fig, tmp_path / "hist")
+    assert dict(matplotlib.rcParams) == before
 
 
 def test_rerun_keeps_finished_runs_and_plot_redraws(reproduced) -> None:

@@ -11,13 +11,13 @@ from __future__ import annotations
 import sys
 
 from oacmab import load_results
-from oacmab.reproduce.report import claim_aif_vs_ts, claim_psda
+from oacmab.reproduce.report import s_aif_beats_ts, s_psda
 
 
 def main(directory: str) -> None:
     data = {"varying-fp": {"steps": load_results(directory)}}
     print(f"# Paired comparisons in `{directory}`\n")
-    print("\n".join(claim_psda(data) + claim_aif_vs_ts(data)))
+    print("\n".join(s_psda(data, 5) + s_aif_beats_ts(data, 7)))
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from .stats import (
     final_regret,
     final_regret_table,
     regret_curves,
+    representative_run,
     two_means_split,
 )
 
@@ -43,5 +44,6 @@ __all__ = [
     "holm",
     "holm_family",
     "regret_curves",
+    "representative_run",
     "two_means_split",
 ]

@@ -145,3 +145,14 @@ def best_site_fraction(steps: pd.DataFrame, atol: float = 1e-12) -> pd.DataFrame
     on_best = (inc.abs() <= atol).astype(float)
     out = on_best.groupby([s.scenario, s.agent, s.run], sort=True).mean()
     return out.rename("fraction").reset_index()
+
+
+def representative_run(steps: pd.DataFrame, with_reports: str, without: str) -> tuple[int, float]:
+    """The run of median gain (fraction of steps on the best site with ``with_reports`` minus
+    without): runs sorted by (gain, run), the lower median taken. Returns (run, gain)."""
+    frac = best_site_fraction(steps)
+    wide = frac.pivot_table(index="run", columns="agent", values="fraction")
+    gain = (wide[with_reports] - wide[without]).dropna()
+    order = sorted(zip(gain.to_numpy(), gain.index.to_numpy(), strict=True))
+    value, run = order[(len(order) - 1) // 2]
+    return int(run), float(value)

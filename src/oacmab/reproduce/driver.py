@@ -5,7 +5,9 @@ Layout of ``DIR``::
     DIR/<experiment>/            results of a sweep experiment (the runner's layout: manifest,
                                  runs/...), or of the single-run posterior study
     DIR/figures/<figure>.png|pdf the paper's figures
-    DIR/report.md                each claim of Sec. IV-C with the measured numbers
+    DIR/report.md                each statement of Sec. IV-C with the measured numbers
+    DIR/final_regrets.parquet    one row per (experiment, scenario, agent, run): the final
+                                 regret and the run's seed (root_seed, seed_index, run)
 
 Sweeps resume like ``oacmab run`` (finished runs are kept, never recomputed or duplicated);
 the single-run posterior study is written atomically and reused when its settings match.
@@ -33,7 +35,7 @@ from ..errors import UserError
 from ..runner import run_sweep
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from ..storage import load_reports, load_results
+from ..storage import load_final_regret, load_reports, load_results, read_manifest
 from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
 
 DEFAULT_ROOT_SEED = 2024
@@ -111,12 +113,15 @@ def run_posterior_study(directory: Path, horizon: int, root_seed: int) -> tuple[
     channel = ChannelSpec(fp_rate=0.4)
     agents = [AgentSpec.parse(a) for a in ("aif/psda", "aif/naive", "aif/none")]
     seed = np.random.SeedSequence(root_seed, spawn_key=(0, 0))
-    res = simulate(scenario, channel, agents, horizon, seed, record_beliefs=steps_shown)
+    res = simulate(scenario, channel, agents, horizon, seed, record_beliefs=range(horizon + 1))
     track = res.steps[res.steps.agent == "aif/psda"].arm.value_counts()
     site = int(track.index[0])
+    identified, sd_floor = identified_quantities(res, site)
     rows = []
     for agent, by_t in res.beliefs.items():
         for t, beliefs in by_t.items():
+            if t == 0:
+                continue
             belief = beliefs[site]
             for p in POSTERIOR_PARAMS:
                 marg = belief.marginal([p])
@@ -143,18 +148,142 @@ def run_posterior_study(directory: Path, horizon: int, root_seed: int) -> tuple[
         "truth": truth,
         "steps_shown": steps_shown,
         "psi": res.psi.tolist(),
+        "context": res.scenario.contexts[site].tolist(),
+        "sd_floor": sd_floor,
     }
     directory.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=directory.parent))
     res.steps.assign(scenario="K2-C3-F4-fp0.4", run=0).to_parquet(tmp / "steps.parquet")
     res.reports.assign(scenario="K2-C3-F4-fp0.4", run=0).to_parquet(tmp / "reports.parquet")
     marginals.to_parquet(tmp / "marginals.parquet")
+    identified.to_parquet(tmp / "identified.parquet")
     (tmp / "details.json").write_text(json.dumps(meta_out, indent=2))
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     if directory.exists():  # an empty or partial directory from a killed call
         shutil.rmtree(directory)
     os.rename(tmp, directory)
     return 1, 0
+
+
+def _logit_difference_map(x: np.ndarray, n_labels: int, base: int) -> np.ndarray:
+    """(F-1, C*F): theta -> (z_f - z_base for f != base), z = Theta^T x, theta row-major."""
+    n_ctx = x.shape[0]
+    a = np.zeros((n_labels, n_ctx * n_labels))
+    for f in range(n_labels):
+        a[f, np.arange(n_ctx) * n_labels + f] = x
+    keep = [f for f in range(n_labels) if f != base]
+    return a[keep] - a[base]
+
+
+def identified_quantities(res: Any, site: int) -> tuple[pd.DataFrame, dict[int, float]]:
+    """The quantities one context per site identifies, per (agent, t): the F - 1 logit
+    differences z_f - z_{f_p} (exact mixture mean and sd) and psi of the site (mean and sd of
+    4000 posterior draws, fixed seed), with their true values; and the identifiability floor
+    of the sd of each parameter of POSTERIOR_PARAMS: the prior sd left once the logit
+    differences are known exactly, ``sqrt(S_pp - (S D^T (D S D^T)^-1 D S)_pp)``."""
+    x = np.asarray(res.scenario.contexts[site], dtype=float)
+    n_labels = int(res.scenario.n_labels)
+    base = int(res.scenario.preferred_label)
+    dmap = _logit_difference_map(x, n_labels, base)
+    names = [f"z_{f} - z_{base}" for f in range(n_labels) if f != base]
+    theta_true = res.scenario.theta[site].reshape(-1)
+    truth = dmap @ theta_true
+    psi_true = float(res.psi[site])
+    rows = []
+    for agent, by_t in res.beliefs.items():
+        for t, beliefs in by_t.items():
+            b = beliefs[site]
+            w = np.asarray(b.weights)
+            mu = np.asarray(b.means) @ dmap.T  # (M, F-1)
+            var = np.einsum("ij,mjk,ik->mi", dmap, np.asarray(b.covs), dmap)
+            m = w @ mu
+            v = w @ (var + (mu - m) ** 2)
+            for j, name in enumerate(names):
+                rows.append((agent, t, name, float(m[j]), float(np.sqrt(v[j])), float(truth[j])))
+            draws = b.sample(np.random.default_rng(0), 4000)
+            z = draws.reshape(-1, x.shape[0], n_labels).transpose(0, 2, 1) @ x
+            z = z - z.max(axis=1, keepdims=True)
+            p = np.exp(z[:, base]) / np.exp(z).sum(axis=1)
+            rows.append((agent, t, "psi", float(p.mean()), float(p.std()), psi_true))
+    frame = pd.DataFrame(rows, columns=["agent", "t", "quantity", "mean", "sd", "truth"])
+    prior = next(iter(res.beliefs.values()))[0][site]
+    s0 = np.asarray(prior.covs[0])
+    gain = s0 @ dmap.T @ np.linalg.solve(dmap @ s0 @ dmap.T, dmap @ s0)
+    floor = {int(p): float(np.sqrt(max(s0[p, p] - gain[p, p], 0.0))) for p in POSTERIOR_PARAMS}
+    return frame, floor
+
+
+FINAL_REGRETS = "final_regrets.parquet"
+
+
+def final_regrets_table(out: Path) -> pd.DataFrame:
+    """One row per (experiment, scenario, agent, run) of every experiment stored in ``out``:
+    the final cumulative regret, the horizon, and the seed of the run, which is
+    ``SeedSequence(root_seed, spawn_key=(seed_index, run))``."""
+    frames = []
+    for name in present_experiments(out):
+        d = out / name
+        if name == POSTERIOR:
+            meta = json.loads((d / "meta.json").read_text())
+            st = pd.read_parquet(d / "steps.parquet")
+            fin = st[st.t == st.t.max()][["scenario", "agent", "run", "regret"]]
+            frames.append(
+                fin.assign(
+                    experiment=name,
+                    horizon=int(meta["horizon"]),
+                    root_seed=int(meta["root_seed"]),
+                    seed_index=0,
+                    fp_rate=float(meta["fp_rate"]),
+                )
+            )
+            continue
+        manifest = read_manifest(d)
+        config = parse_config(manifest["config"], source=str(d / "manifest.json"))
+        groups = [getattr(sc, "seed_group", None) for sc in config.scenarios]
+        seed_index = {
+            config.scenario_name(i): (i if g is None else int(g)) for i, g in enumerate(groups)
+        }
+        fp_rate = {
+            config.scenario_name(i): float(config.fp_rate(i)) for i in range(len(config.scenarios))
+        }
+        fin = load_final_regret(d)
+        frames.append(
+            fin.assign(
+                experiment=name,
+                horizon=int(config.horizon),
+                root_seed=int(config.root_seed),
+                seed_index=fin.scenario.map(seed_index).astype("int64"),
+                fp_rate=fin.scenario.map(fp_rate).astype("float64"),
+            )
+        )
+    cols = [
+        "experiment",
+        "scenario",
+        "agent",
+        "run",
+        "final_regret",
+        "horizon",
+        "fp_rate",
+        "root_seed",
+        "seed_index",
+    ]
+    if not frames:
+        return pd.DataFrame(columns=cols)
+    table = pd.concat(frames, ignore_index=True).rename(columns={"regret": "final_regret"})
+    table = table[cols]
+    return table.astype(
+        {"run": "int64", "horizon": "int64", "root_seed": "int64", "seed_index": "int64"}
+    ).sort_values(["experiment", "scenario", "agent", "run"], ignore_index=True)
+
+
+def write_final_regrets(out: Path) -> Path:
+    """Write ``out/final_regrets.parquet`` atomically from the stored results."""
+    table = final_regrets_table(out)
+    path = out / FINAL_REGRETS
+    tmp = path.with_name(path.name + ".tmp")
+    table.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    return path
 
 
 def reproduce(
@@ -245,6 +374,7 @@ def present_experiments(out: Path) -> list[str]:
 
 def redraw(out: str | Path) -> tuple[list[Path], Path]:
     """Draw every figure and write ``report.md`` from the results stored in ``out``."""
+    from ..analysis import representative_run
     from ..plots import (
         plot_asymptotic,
         plot_final_histogram,
@@ -266,19 +396,30 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
     figdir = out / FIGURES
     paths: list[Path] = []
     data: dict[str, Any] = {}
+    write_final_regrets(out)
+    finals = pd.read_parquet(out / FINAL_REGRETS)
     for name in names:
         d = out / name
         if name == POSTERIOR:
             details = json.loads((d / "details.json").read_text())
             marg = pd.read_parquet(d / "marginals.parquet")
             steps = pd.read_parquet(d / "steps.parquet")
-            data[name] = {"details": details, "marginals": marg, "steps": steps}
+            ident_path = d / "identified.parquet"
+            ident = pd.read_parquet(ident_path) if ident_path.exists() else None
+            data[name] = {
+                "details": details,
+                "marginals": marg,
+                "steps": steps,
+                "identified": ident,
+            }
             fig = plot_posterior_transitions(
                 marg,
                 {int(k): v for k, v in details["truth"].items()},
                 details["steps_shown"],
                 "aif/psda",
                 ["aif/none", "aif/naive", "aif/psda"],
+                sd_floor={int(k): v for k, v in details.get("sd_floor", {}).items()},
+                identified=ident,
             )
             paths += save_figure(fig, figdir / "estimates_transitions")
             continue
@@ -291,17 +432,20 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
         elif name == "varying-fp":
             paths += save_figure(plot_varying_fp(steps, scenarios), figdir / "varying_FP")
         elif name == "site-transitions":
-            run0 = steps[steps.run == steps.run.min()]
-            rep0 = reports[reports.run == steps.run.min()]
+            # the run of median gain in steps on the best site (AIF with minus without)
+            run, _ = representative_run(steps, "aif/psda", "aif/none")
+            run0 = steps[steps.run == run]
+            rep0 = reports[reports.run == run]
             best = int(run0[run0.agent == "oracle/none"].arm.iloc[0])
-            fig = plot_site_transitions(run0, rep0, "aif/psda", "aif/none", best)
+            fig = plot_site_transitions(run0, rep0, "aif/psda", "aif/none", best, run=run)
             paths += save_figure(fig, figdir / "pulled_arm_transition")
         elif name == "asymptotic":
             paths += save_figure(
                 plot_asymptotic(steps, "aif/psda", "ts/psda"), figdir / "asymptotic"
             )
             paths += save_figure(
-                plot_final_histogram(steps, ["aif/psda", "ts/psda"]), figdir / "hist"
+                plot_final_histogram(finals[finals.experiment == name], ["aif/psda", "ts/psda"]),
+                figdir / "hist",
             )
     timings_path = out / TIMINGS
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}

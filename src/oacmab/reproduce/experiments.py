@@ -13,6 +13,8 @@ from typing import Any
 HUMAN_BENEFIT_CASES = ((5, 3, 4), (10, 3, 4), (10, 6, 8), (15, 3, 12))
 HUMAN_BENEFIT_POLICIES = ("egreedy", "ucb", "softmax", "ts", "aif")
 VARYING_FP_RATES = (0.2, 0.4, 0.6)
+#: The paper's footnote on the assumed FP: the agents assume an FP this much above the truth.
+ASSUMED_FP_MARGIN = 0.2
 POSTERIOR_STEPS = (2, 20, 50, 100)
 #: theta_5 and theta_6 of the paper (1-based) are flat indices 4 and 5: Theta[1, 0], Theta[1, 1]
 #: for F = 4.
@@ -52,10 +54,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         Experiment(
             "site-transitions",
             "sweep",
-            1,
+            100,
             100,
             "pulled_arm_transition",
-            "one run at K=15, C=3, F=12: the site chosen by AIF with and without reports",
+            "K=15, C=3, F=12: the site chosen by AIF with and without reports; the figure "
+            "shows the run of median gain in steps on the best site",
             seed_offset=2,
         ),
         Experiment(
@@ -65,6 +68,15 @@ EXPERIMENTS: dict[str, Experiment] = {
             100,
             "varying_FP",
             "FP in {0.2, 0.4, 0.6}: AIF and TS with no, naive and PSDA fusion, K=5, C=3, F=4",
+            seed_offset=3,
+        ),
+        Experiment(
+            "assumed-fp",
+            "sweep",
+            100,
+            100,
+            "footnote on the assumed FP (no figure)",
+            "the varying-fp study with an assumed FP 0.2 above the true one (same runs)",
             seed_offset=3,
         ),
         Experiment(
@@ -101,7 +113,33 @@ def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str
     elif name == "varying-fp":
         agents = [f"{p}/{f}" for p in ("aif", "ts") for f in ("none", "naive", "psda")]
         scenarios = [
-            {"name": f"FP{fp:g}", "n_sites": 5, "n_context": 3, "n_labels": 4, "fp_rate": fp}
+            # seed_group 0: run r has the same sites and outcome stream at every FP (common
+            # random numbers across the panels); only the reports differ
+            {
+                "name": f"FP{fp:g}",
+                "n_sites": 5,
+                "n_context": 3,
+                "n_labels": 4,
+                "fp_rate": fp,
+                "seed_group": 0,
+            }
+            for fp in VARYING_FP_RATES
+        ]
+        channel = {"fp_rate": 0.0}
+    elif name == "assumed-fp":
+        # the varying-fp study (same root seed and seed group: the same sites, outcomes and
+        # reports run by run) with agents that assume an FP ASSUMED_FP_MARGIN above the truth
+        agents = [f"{p}/{f}" for p in ("aif", "ts") for f in ("none", "naive", "psda")]
+        scenarios = [
+            {
+                "name": f"FP{fp:g}-assumed{fp + ASSUMED_FP_MARGIN:g}",
+                "n_sites": 5,
+                "n_context": 3,
+                "n_labels": 4,
+                "fp_rate": fp,
+                "assumed_fp_rate": round(fp + ASSUMED_FP_MARGIN, 10),
+                "seed_group": 0,
+            }
             for fp in VARYING_FP_RATES
         ]
         channel = {"fp_rate": 0.0}
