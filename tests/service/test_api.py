@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from oacmab.service.app import MAX_BODY, create_app
+from oacmab.service.engine import supports_negative
 from oacmab.service.replay import replay
 from oacmab.service.store import Store
 
@@ -99,7 +100,6 @@ BAD = [
     ("/observations", "robot", {"site": 0, "label": 0, "x": 1}, 422, "x"),
     ("/observations", "robot", [1, 2], 422, "body"),
     ("/reports", "scientist", {"site": 0, "label": 0, "negative": "no"}, 422, "negative"),
-    ("/reports", "scientist", {"site": 0, "label": 0, "negative": True}, 422, "negative"),
     ("/reports", "scientist", {"site": 9, "label": 0}, 422, "site"),
     ("/reports", "scientist", {"site": 0, "label": 0, "pad": "x" * MAX_BODY}, 413, "body"),
     ("/decisions", "robot", {"site": 0}, 422, "body"),
@@ -220,3 +220,22 @@ def test_restart_rebuilds_the_same_state(mission: Mission) -> None:
     assert replay(a, mission.name).ok
     a.close()
     b.close()
+
+
+def test_negative_reports(client: tuple[TestClient, Mission, Store]) -> None:
+    """Fused when the library has negative reports; until then 422 naming ``negative``."""
+    c, m, store = client
+    info = store.require_mission(m.name)
+    body = {"site": 1, "label": 0, "negative": True}
+    status, out = call(c, "POST", f"/api/missions/{m.name}/reports", m.tokens["scientist"], body)
+    if not supports_negative():
+        assert (status, out["field"]) == (422, "negative")
+        assert store.count_events(info) == 0
+        return
+    assert status == 201 and 0.0 <= out["gamma1"] <= 1.0
+    _, events = call(c, "GET", f"/api/missions/{m.name}/events", m.tokens["viewer"])
+    assert [(e["kind"], e["negative"]) for e in events] == [("report", True)]
+    call(
+        c, "POST", f"/api/missions/{m.name}/reports", m.tokens["scientist"], {"site": 1, "label": 2}
+    )
+    assert replay(store, m.name).ok

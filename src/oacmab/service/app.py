@@ -19,7 +19,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
-from .engine import MissionState, psi_summary
+from .engine import MissionState, psi_summary, supports_negative
 from .store import Applied, Conflict, MissionInfo, Principal, Store
 
 __all__ = ["MAX_BODY", "create_app"]
@@ -231,7 +231,7 @@ def create_app(store: Store) -> FastAPI:
         key = key_of(request)
         rep, h = await body_of(request, ReportIn)
         check_site_label(info, rep.site, rep.label)
-        if rep.negative:
+        if rep.negative and not supports_negative():
             raise ApiError(
                 422,
                 "negative reports are not supported yet: the library cannot fuse them "

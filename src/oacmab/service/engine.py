@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import inspect
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -73,6 +74,11 @@ def build_agent(spec: MissionSpec) -> Agent:
             preference_epsilon=spec.preference_epsilon,
         ),
     )
+
+
+def supports_negative() -> bool:
+    """Whether the library fuses negative reports (``Agent.report(..., negative=True)``)."""
+    return "negative" in inspect.signature(Agent.report).parameters
 
 
 def gamma1_of(result: Any) -> float | None:
@@ -200,12 +206,19 @@ class MissionState:
         self.visits[site] += 1
         return self._advance(self._site_digest(site))
 
-    def report(self, site: int, label: int) -> tuple[float | None, str]:
-        gamma1 = gamma1_of(self.agent.report(site, label))
+    def report(self, site: int, label: int, negative: bool = False) -> tuple[float | None, str]:
+        """Fuse a scientist's report ("site shows label", or with ``negative`` "does not")."""
+        if negative:
+            result = self.agent.report(site, label, negative=True)  # type: ignore[call-arg, unused-ignore]
+        else:
+            result = self.agent.report(site, label)
+        gamma1 = gamma1_of(result)
         self.reports[site] += 1
         return gamma1, self._advance(_digest(gamma1, self._site_digest(site)))
 
-    def apply(self, kind: str, site: int, label: int | None) -> tuple[Any, str]:
+    def apply(
+        self, kind: str, site: int, label: int | None, negative: bool = False
+    ) -> tuple[Any, str]:
         """Apply a stored event; returns (its result, its digest)."""
         if kind == "decision":
             step, k, scores, d = self.decide()
@@ -215,5 +228,5 @@ class MissionState:
             return None, self.observe(site, label)
         if kind == "report":
             assert label is not None
-            return self.report(site, label)
+            return self.report(site, label, negative)
         raise ValueError(f"unknown event kind {kind!r}")

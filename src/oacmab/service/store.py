@@ -66,6 +66,7 @@ class Applied:
     step: int | None = None
     scores: str | None = None
     gamma1: float | None = None
+    negative: bool = False
 
 
 class Conflict(Exception):
@@ -182,7 +183,7 @@ class Store:
                 .order_by(Event.seq)
             ).all()
             for ev in rows:
-                _, digest = state.apply(ev.kind, ev.site, ev.label)
+                _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative)
                 if digest != ev.digest or state.n_events != ev.seq:
                     self._states.pop(m.id, None)
                     raise DivergedError(f"event {ev.seq} of mission {m.name!r} does not replay")
@@ -249,7 +250,7 @@ class Store:
                     kind=out.kind,
                     site=out.site,
                     label=out.label,
-                    negative=False,
+                    negative=out.negative,
                     user=principal.user,
                     time=time.time(),
                     step=out.step,
