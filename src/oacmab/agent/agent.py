@@ -40,6 +40,7 @@ from ..fusion import (
 from ..mixture import GaussianMixture
 from ..policy import POLICIES, ActiveInference, Decision, DecisionView, Oracle, Policy
 from ..reduction import REDUCERS, Reducer, Runnalls
+from .forgetting import Forgetting
 from .settings import IsotropicPrior, Preference
 
 #: The current agent file format; files of format 1 load too.
@@ -76,6 +77,16 @@ class Agent:
         The declared reporters by name (:mod:`oacmab.fusion.reporters`: ``GivenFP(fp_rate)``
         or ``LearnedFP(a, b, quantile)``); every report then names its reporter and PSDA
         assumes that reporter's FP. None: one anonymous source with the fusion rule's FP.
+    forgetting : Forgetting, default Forgetting() (none)
+        Exponential forgetting of every site's belief toward the prior after each step
+        (:mod:`oacmab.agent.forgetting`; for sites that may change). With an explicit mixture
+        prior it forgets toward ``IsotropicPrior()``.
+
+    The preferred label may change during a mission (:meth:`set_preference`). The agent keeps
+    per site and label the weight of what it has seen (own readings and fused reports with
+    their weights): ``label_counts[k, f]``, observations showing f, and ``label_trials[k, f]``,
+    observations telling whether the site shows f; ``counts`` and ``successes`` are the
+    columns of the preferred label in force.
     """
 
     def __init__(
@@ -90,6 +101,7 @@ class Agent:
         preference: Preference | None = None,
         true_psi: Any = None,
         reporters: Mapping[str, Reporter] | None = None,
+        forgetting: Forgetting | None = None,
     ) -> None:
         ctx = as_float_array(contexts, "contexts", ndim=2)
         n_sites, n_ctx = ctx.shape
@@ -104,12 +116,18 @@ class Agent:
             preference, Preference(), Preference, "preference", None
         )
         self.preference = self.preference_settings.vector(self.n_labels, self.preferred_label)
+        self.forgetting: Forgetting = _component(
+            forgetting, Forgetting(), Forgetting, "forgetting", None
+        )
+        self.prior_settings = prior if isinstance(prior, IsotropicPrior) else IsotropicPrior()
         self.contexts = ctx
         self.contexts.setflags(write=False)
         dim = n_ctx * self.n_labels
         self.beliefs: tuple[GaussianMixture, ...] = _check_prior(prior, n_sites, dim)
         self.counts = np.zeros(n_sites)
         self.successes = np.zeros(n_sites)
+        self.label_counts = np.zeros((n_sites, self.n_labels))
+        self.label_trials = np.zeros((n_sites, self.n_labels))
         self.n_steps = 0
         self.true_psi = None if true_psi is None else as_float_array(true_psi, "true_psi", 1)
         if self.true_psi is not None and self.true_psi.shape != (n_sites,):
@@ -169,7 +187,12 @@ class Agent:
         self._replace(k, belief)
         self.counts[k] += 1.0
         self.successes[k] += float(f == self.preferred_label)
+        self.label_counts[k, f] += 1.0
+        self.label_trials[k] += 1.0
         self.n_steps += 1
+        if self.forgetting.active:
+            prior = self.prior_settings
+            self.beliefs = tuple(self.forgetting.apply(b, prior) for b in self.beliefs)
         return info
 
     def report(
@@ -206,7 +229,32 @@ class Agent:
             self.successes[k] += info.weight * float(f == self.preferred_label)
         elif self.preferred_label in named:
             self.counts[k] += info.weight
+        if negative:
+            self.label_trials[k, np.unique(np.asarray(named, dtype=np.int64))] += info.weight
+        else:
+            self.label_counts[k, f] += info.weight
+            self.label_trials[k] += info.weight
         return info
+
+    def set_preference(self, preference: Any) -> None:
+        """Change what the scientists want: a label :math:`f_p` (the preference vector becomes
+        ``preference_settings.vector(F, f_p)``) or a whole :math:`p_{ev}(o)` (F positive
+        numbers summing to 1 with one largest entry, which becomes :math:`f_p`).
+
+        Beliefs about :math:`\\Theta` are unchanged; ``counts`` and ``successes`` become the
+        label counts of the new :math:`f_p` (``label_trials``, ``label_counts``).
+        """
+        arr = np.asarray(preference)
+        if arr.ndim == 0:
+            label = int(check_labels(preference, self.n_labels, "preference"))
+            vector = self.preference_settings.vector(self.n_labels, label)
+        else:
+            vector = _preference_vector(arr, self.n_labels)
+            label = int(np.argmax(vector))
+        self.preferred_label = label
+        self.preference = vector
+        self.counts = self.label_trials[:, label].copy()
+        self.successes = self.label_counts[:, label].copy()
 
     def _fusion_for(self, reporter: str | None) -> tuple[Fusion, str | None]:
         """The fusion rule for a report of ``reporter`` (with its FP) and its checked name."""
@@ -246,6 +294,9 @@ class Agent:
             "fusion": self.fusion.to_dict(),
             "reducer": self.reducer.to_dict(),
             "preference": self.preference_settings.params(),
+            "preference_vector": [float(p) for p in self.preference],
+            "forgetting": self.forgetting.params(),
+            "prior": self.prior_settings.params(),
             "n_steps": self.n_steps,
             **(
                 {"reporters": {n: r.to_dict() for n, r in self.reporters.items()}}
@@ -262,6 +313,8 @@ class Agent:
             "contexts": np.asarray(self.contexts),
             "counts": self.counts,
             "successes": self.successes,
+            "label_counts": self.label_counts,
+            "label_trials": self.label_trials,
         }
         if self.true_psi is not None:
             arrays["true_psi"] = self.true_psi
@@ -353,6 +406,19 @@ def _check_reporters(reporters: Any) -> dict[str, Reporter]:
     return out
 
 
+def _preference_vector(value: Any, n_labels: int) -> np.ndarray:
+    """A user's :math:`p_{ev}(o)`: F positive finite numbers summing to 1, one largest."""
+    vec = np.array(value, dtype=np.float64)
+    if vec.shape != (n_labels,):
+        raise ValueError(f"preference must be a label or F = {n_labels} numbers, got {value!r}")
+    if not np.all(np.isfinite(vec)) or np.any(vec <= 0) or abs(vec.sum() - 1.0) > 1e-9:
+        raise ValueError(f"preference must be positive numbers summing to 1, got {value!r}")
+    if np.count_nonzero(vec == vec.max()) != 1:
+        raise ValueError(f"preference must have one largest entry (f_p), got {value!r}")
+    vec.setflags(write=False)
+    return vec
+
+
 def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:
     if prior is None or isinstance(prior, IsotropicPrior):
         return ((prior or IsotropicPrior()).mixture(dim),) * n_sites
@@ -409,6 +475,8 @@ def _load(path: Path) -> Agent:
                 if not isinstance(reporters, dict):
                     raise ValueError("reporters must be a table of name: reporter")
                 parts["reporters"] = {n: REPORTERS.from_dict(r) for n, r in reporters.items()}
+            if "forgetting" in meta:  # optional: files written before forgetting existed
+                parts["forgetting"] = Forgetting(**meta["forgetting"])
         elif fmt == _FORMAT_1:
             parts = _components_v1(meta)
         else:
@@ -426,6 +494,11 @@ def _load(path: Path) -> Agent:
             beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
         true_psi = _array(data, "true_psi", 1) if "true_psi" in data else None
         counts, successes = _array(data, "counts", 1), _array(data, "successes", 1)
+        tallies = (
+            (_array(data, "label_counts", 2), _array(data, "label_trials", 2))
+            if "label_counts" in data
+            else None
+        )
     agent = Agent(
         contexts,
         meta["n_labels"],
@@ -443,7 +516,44 @@ def _load(path: Path) -> Agent:
     if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 0:
         raise ValueError(f"n_steps must be a non-negative integer, got {n_steps!r}")
     agent.counts, agent.successes, agent.n_steps = counts, successes, n_steps
+    _load_preference(agent, meta, tallies)
     return agent
+
+
+def _load_preference(
+    agent: Agent, meta: dict[str, Any], tallies: tuple[np.ndarray, np.ndarray] | None
+) -> None:
+    """Restore the preference vector, the prior forgetting returns to and the label tallies.
+
+    Files without label tallies (written before preference changes existed) get
+    ``label_trials = counts`` for every label, ``label_counts`` of f_p = successes and the
+    other observations spread evenly over the other labels (only used if the preference is
+    changed later)."""
+    if "prior" in meta:
+        agent.prior_settings = IsotropicPrior(**meta["prior"])
+    n_sites, n_labels, f_p = agent.n_sites, agent.n_labels, agent.preferred_label
+    if tallies is None:
+        trials = np.repeat(agent.counts[:, None], n_labels, axis=1)
+        seen = np.repeat(((agent.counts - agent.successes) / (n_labels - 1))[:, None], n_labels, 1)
+        seen[:, f_p] = agent.successes
+    else:
+        seen, trials = tallies
+        for name, arr in (("label_counts", seen), ("label_trials", trials)):
+            if arr.shape != (n_sites, n_labels) or np.any(arr < 0):
+                raise ValueError(f"{name} must be (K, F) = {(n_sites, n_labels)} non-negative")
+        if np.any(seen > trials + 1e-9):
+            raise ValueError("label_counts exceed label_trials")
+        if not (
+            np.allclose(trials[:, f_p], agent.counts, rtol=1e-12, atol=1e-9)
+            and np.allclose(seen[:, f_p], agent.successes, rtol=1e-12, atol=1e-9)
+        ):
+            raise ValueError("counts and successes are not the label tallies of preferred_label")
+    agent.label_counts, agent.label_trials = seen, trials
+    if "preference_vector" in meta:
+        vector = _preference_vector(meta["preference_vector"], n_labels)
+        if int(np.argmax(vector)) != f_p:
+            raise ValueError("preference_vector's largest entry is not preferred_label")
+        agent.preference = vector
 
 
 __all__ = ["FORMAT", "Agent"]
