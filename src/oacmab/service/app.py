@@ -240,8 +240,16 @@ def create_app(store: Store) -> FastAPI:
             )
 
         def fn(state: MissionState) -> Applied:
-            gamma1, digest = state.report(rep.site, rep.label)
-            return Applied("report", rep.site, rep.label, {"gamma1": gamma1}, digest, gamma1=gamma1)
+            gamma1, digest = state.report(rep.site, rep.label, rep.negative)
+            return Applied(
+                "report",
+                rep.site,
+                rep.label,
+                {"gamma1": gamma1},
+                digest,
+                gamma1=gamma1,
+                negative=rep.negative,
+            )
 
         return await write(info, p, key, h, fn, 201)
 
