@@ -183,8 +183,8 @@ def _load(
     manifest = read_manifest(directory)
     expected_rows = _expected_steps_rows(manifest)
     files = []
-    for key, path in run_directories(directory).items():
-        problem = check_run(path, key, expected_steps_rows=expected_rows)
+    for run, path in run_directories(directory).items():
+        problem = check_run(path, run, expected_steps_rows=expected_rows)
         if problem is not None:
             raise ResultsError(damaged_message(directory, path, problem))
         files.append(str(path / filename))
