@@ -3,12 +3,12 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: venv demo test lint bench docs clean
+.PHONY: venv demo test lint bench docs core-only clean
 
-$(BIN)/.installed: pyproject.toml
+$(BIN)/.installed: pyproject.toml .ci/constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev,serve]"
+	$(BIN)/python -m pip install --quiet -c .ci/constraints.txt -e ".[all,dev]"
 	@touch $@
 
 venv: $(BIN)/.installed
@@ -20,8 +20,14 @@ test: venv
 	$(BIN)/python -m pytest -q
 
 lint: venv
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
+	$(BIN)/ruff format --check src tests benchmarks examples
 	$(BIN)/mypy src/oacmab
+	$(BIN)/lint-imports
+
+# A second environment with the core only (no extras): the online-agent example runs there.
+core-only:
+	bash .ci/core-only.sh
 
 bench: venv
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(BIN)/python benchmarks/decision.py
@@ -29,7 +35,7 @@ bench: venv
 # The API pages import every package, so the docs venv gets all extras (a missing one is only
 # a pip warning) plus the doc tools; -E rebuilds from scratch so every warning is shown.
 $(BIN)/.docs-installed: $(BIN)/.installed
-	$(BIN)/python -m pip install --quiet -e ".[docs,all,serve]"
+	$(BIN)/python -m pip install --quiet -c .ci/constraints.txt -e ".[docs,all]"
 	@touch $@
 
 docs: $(BIN)/.docs-installed

@@ -24,7 +24,8 @@ class _RunnallsCost:
         self, w: FloatArray, m: FloatArray, p: FloatArray, i: IntArray, j: IntArray
     ) -> FloatArray:
         w_ij, _, p_ij = merge_moments(w[i], m[i], p[i], w[j], m[j], p[j])
-        return 0.5 * (w_ij * _logdet(p_ij) - w[i] * self.logdet[i] - w[j] * self.logdet[j])
+        cost = 0.5 * (w_ij * _logdet(p_ij) - w[i] * self.logdet[i] - w[j] * self.logdet[j])
+        return np.asarray(cost, dtype=np.float64)
 
     def refresh(self, p: FloatArray, i: int) -> None:
         self.logdet[i] = _logdet(p[i])
