@@ -21,4 +21,12 @@ assert not installed, f"the core-only environment has extras installed: {install
 assert not loaded, f"import oacmab imported {loaded}"
 print("core-only environment: oacmab", oacmab.__version__, "imports none of", ", ".join(extras))
 PY
+# The command line works, and a command whose extra is missing says in one line what to install.
+"$venv/bin/oacmab" --help > /dev/null
+set +e
+"$venv/bin/oacmab" run examples/quickstart.toml --out "$(dirname "$venv")/out" 2> "$venv/err"
+code=$?
+set -e
+cat "$venv/err"
+test "$code" -eq 2 && test "$(wc -l < "$venv/err")" -eq 1 && grep -q "oacmab\[study\]" "$venv/err"
 rm -rf "$(dirname "$venv")"

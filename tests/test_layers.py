@@ -150,3 +150,31 @@ def test_the_online_agent_example_runs_and_resumes(tmp_path: Path) -> None:
     ).stdout
     assert out.count("gamma1 = ") == 20  # 5 downlinks x 4 visits
     assert "next site" in out and (tmp_path / "b.npz").is_file()
+
+
+def test_a_command_whose_extra_is_missing_says_what_to_install(tmp_path: Path) -> None:
+    """With the study extra's packages made unimportable, ``oacmab --help`` still works and
+    ``oacmab run`` exits 2 with one line naming the extra (CI checks the same in a real
+    core-only environment)."""
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in {'pandas', 'pyarrow', 'pydantic', 'tqdm', 'filelock'}:\n"
+        "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from oacmab.cli import main\n"
+        "try:\n"
+        "    main(['--help'])\n"
+        "except SystemExit as exc:\n"
+        "    assert exc.code == 0\n"
+        f"sys.exit(main(['run', {str(REPO / 'examples' / 'quickstart.toml')!r}, '--out', "
+        f"{str(tmp_path / 'out')!r}]))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'oacmab[study]'" in lines[0]
+    assert not (tmp_path / "out").exists()

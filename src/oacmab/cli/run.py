@@ -7,15 +7,22 @@ import sys
 import textwrap
 from typing import TYPE_CHECKING, Any
 
-from .common import PROGRESS, add_execution_arguments, fail, guarded
+from .common import PROGRESS, add_execution_arguments, fail, guarded, missing_extra
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import pandas as pd
 
 
-def add_run(sub: Any) -> None:
-    from oacmab.config import fields_help
+def _fields_help() -> str:
+    """The config fields for ``run --help`` (a hint where the ``study`` extra is missing)."""
+    try:
+        from oacmab.config import fields_help
+    except ModuleNotFoundError as exc:
+        return f"(the config fields need the study extra: {missing_extra(exc)})"
+    return fields_help()
 
+
+def add_run(sub: Any) -> None:
     parser = sub.add_parser(
         "run",
         help="run (or resume) the Monte Carlo sweep of a TOML config",
@@ -28,7 +35,7 @@ def add_run(sub: Any) -> None:
             "refused.",
             width=88,
         ),
-        epilog=fields_help(),
+        epilog=_fields_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("config", metavar="CONFIG.toml", help="experiment config (TOML)")
