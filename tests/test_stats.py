@@ -116,7 +116,13 @@ def test_bimodality_dip_and_bic_separate_skewed_from_bimodal() -> None:
     assert fit.means[0] == pytest.approx(10, abs=1.0) and fit.means[1] == pytest.approx(150, abs=5)
     assert fit.weights[0] == pytest.approx(0.7, abs=0.05)
     assert gaussian_mixture_bic(normal).delta < 0
+    # a 2-component Gaussian mixture also fits a skewed unimodal sample better: the BIC alone
+    # does not show two modes (the report's verdict needs the dip test for "significant")
+    assert gaussian_mixture_bic(skewed).delta > 10
     assert np.isnan(gaussian_mixture_bic([1.0, 1.0, 1.0, 1.0, 1.0]).bic1)
+    # one outlier cannot make a component of its own (an unbounded likelihood)
+    outlier = np.append(rng.normal(0, 1, 50), 30.0)
+    assert not gaussian_mixture_bic(outlier).delta > 10
 
 
 def test_bic_matches_single_gaussian_likelihood() -> None:

@@ -217,15 +217,16 @@ def gaussian_mixture_bic(
     """Fit 1 and 2 univariate Gaussian components by EM (deterministic starts at several
     quantile splits, the best likelihood kept); BIC = -2 log L + p log n with p = 2 and 5.
 
-    The component variances are floored at 1e-6 of the sample variance so that a component
-    cannot collapse onto one point.
+    A component cannot collapse onto a point (an unbounded likelihood): the component
+    variances are floored at 1e-2 of the sample variance, and a fit in which a component
+    holds fewer than 2 effective points is discarded (if every start ends so, ``bic2`` is NaN).
     """
     x = np.asarray(values, dtype=float)
     n = x.size
     if n < 5 or np.ptp(x) == 0:
         nan = float("nan")
         return MixtureBIC(nan, nan, (nan, nan), (nan, nan), (nan, nan))
-    var_floor = 1e-6 * float(x.var())
+    var_floor = 1e-2 * float(x.var())
     sd1 = float(x.std())
     ll1 = float(_normal_logpdf(x, np.array([x.mean()]), np.array([sd1])).sum())
     bic1 = -2 * ll1 + 2 * np.log(n)
@@ -248,7 +249,8 @@ def gaussian_mixture_bic(
             ll = float(lse.sum())
             r = np.exp(logp - lse[:, None])
             nk = r.sum(axis=0)
-            if np.any(nk < 1e-12):
+            if np.any(nk < 2.0):
+                ll = -np.inf
                 break
             w = nk / n
             mu = (r * x[:, None]).sum(axis=0) / nk
@@ -256,7 +258,7 @@ def gaussian_mixture_bic(
             if ll - prev < tol * max(1.0, abs(ll)):
                 break
             prev = ll
-        if best is None or ll > best[0]:
+        if np.isfinite(ll) and (best is None or ll > best[0]):
             best = (ll, w.copy(), mu.copy(), np.sqrt(var))
     if best is None:
         nan = float("nan")

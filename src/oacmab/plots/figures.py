@@ -151,7 +151,7 @@ def _regret_panels(
     handles, labels = axes.flat[0].get_legend_handles_labels()
     ncol = min(len(labels), 5) or 1
     height = 2.5 * nrows
-    legend_frac = (0.2 * int(np.ceil(len(labels) / ncol)) + 0.35) / height
+    legend_frac = (0.2 * int(np.ceil(len(labels) / ncol)) + 0.22) / height
     fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - legend_frac))
     fig.legend(
         handles,
@@ -313,7 +313,7 @@ def plot_posterior_transitions(
                 ax.plot(sd.index, sd.to_numpy(), color=c, lw=1.1, label=rf"$\theta_{{{p + 1}}}$")
                 if p in sd_floor:
                     ax.axhline(sd_floor[p], color=c, ls=":", lw=1.0)
-            ax.set_title("posterior sd (dotted: identifiability floor)")
+            ax.set_title("posterior sd\n(dotted: identifiability floor)")
             ax.set_xlabel("iteration $t$")
             ax.set_ylabel("sd")
             ax.legend(loc="upper right")

@@ -75,7 +75,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             "sweep",
             100,
             100,
-            "footnote on the assumed FP (no figure)",
+            "(none; the footnote on the assumed FP)",
             "the varying-fp study with an assumed FP 0.2 above the true one (same runs)",
             seed_offset=3,
         ),

@@ -108,10 +108,15 @@ def _verdict_line(tests: list[DirectionalTest]) -> str:
     verdict = claim_verdict(tests)
     sign = sum(t.right_sign for t in tests)
     sig = sum(t.verdict() == HELD_SIGNIFICANT for t in tests)
+    kind = (
+        "paired t and Wilcoxon signed-rank"
+        if all(t.paired for t in tests)
+        else "Welch t and Mann-Whitney U"
+    )
     return (
         f"**Verdict: {verdict}.** {sign} of {len(tests)} comparisons go the claimed way; {sig} "
-        "of them are significant after Holm's correction over this statement (one-sided paired "
-        "t and Wilcoxon signed-rank tests, both adjusted p < 0.05)."
+        f"of them are significant after Holm's correction over this statement (one-sided {kind} "
+        "tests, both adjusted p < 0.05)."
     )
 
 
@@ -530,10 +535,11 @@ def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
         *_heading(number, key, _runs_detail(steps)),
         "Final regrets of AIF (and of TS for comparison). Sarle's coefficient above 5/9 "
         "suggests bimodality but is also high for skewed unimodal samples; the two-means split "
-        "always finds two clusters. The verdict rests on Hartigan's dip test and on the BIC of "
-        "a 2- against a 1-component Gaussian mixture: held (significant) when the dip test "
-        "rejects unimodality (p < 0.05) and ΔBIC > 10; held in sign only when one of the two "
-        "favours two modes; did not hold otherwise.",
+        "always finds two clusters, and a 2-component Gaussian mixture (ΔBIC > 0) also fits "
+        "skewed unimodal samples better than one Gaussian. So only Hartigan's dip test can "
+        "reject unimodality: held (significant) when the dip test rejects it (p < 0.05) and "
+        "ΔBIC > 10; held in sign only when just one of the two favours two modes; did not hold "
+        "otherwise.",
         "",
         f"**Verdict: {verdict}.** AIF: dip p = {_p(p_aif)}, ΔBIC = {delta_aif:.1f}.",
         "",
