@@ -1,7 +1,7 @@
 """Filesystem trouble is a user-facing error: an unwritable output directory, an unwritable
 ``runs/``, a full disk. One line naming the path, exit status 2, finished runs kept, nothing
-computed lost (a run computed but not written is recomputed at the next start). Modes follow
-the umask.
+computed lost (a run computed but not written is kept in a spill directory and moved in at
+the next start; if even that fails, it is computed again). Modes follow the umask.
 
 The real cases use a size-limited or read-only tmpfs (and a read-only bind mount), which needs
 root (CI runs as root, where chmod does not stop writes); without it they are skipped and the
@@ -15,6 +15,7 @@ import os
 import shutil
 import stat
 import subprocess
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -99,24 +100,32 @@ def test_an_unwritable_runs_directory_fails_before_computing(
     assert len(finished_runs(out)) == 4
 
 
-def test_a_full_disk_keeps_finished_runs_and_recomputes_the_rest(
-    tmpfs: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_a_full_disk_keeps_finished_runs_and_the_computed_run(
+    tmpfs: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the spill directory's filesystem
     cfg = _write_config(tmp_path, runs=20)
     out = tmpfs / "out"
     assert main(["run", str(cfg), "--out", str(out), "-j", "1", "--progress", "never"]) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert "No space left on device" in line and str(out / RUNS) in line
-    assert "computed again at the next start" in line
     kept = finished_runs(out)
     assert 0 < len(kept) < 40
     assert f"{len(kept)} finished runs are kept" in line
+    # the run computed but not written is kept outside the full disk, nothing is lost
+    spill = tmp_path / "oacmab-spill"
+    assert f"1 computed run that could not be written is kept in {spill}" in line
+    assert "computed again" not in line
+    assert len(list(spill.glob("*/runs/s*"))) == 1
     scan = scan_runs(out, checksum=True, deep=True)
     assert len(scan.ok) == len(kept) and not scan.damaged and not scan.stray
     assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
     assert _mount("-o", "remount,size=16m", str(tmpfs))
     assert main(["run", str(cfg), "--out", str(out), "-j", "1", "--progress", "never"]) == 0
-    assert f"{40 - len(kept)} new, {len(kept)} already there" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{40 - len(kept) - 1} new, {len(kept) + 1} already there" in err
+    assert "1 kept from a failed write moved in" in err
+    assert not list(spill.glob("*/runs"))
     run_sweep(config(runs=20), tmp_path / "fresh", InProcessExecutor())
     pd.testing.assert_frame_equal(
         comparable(load_results(out)), comparable(load_results(tmp_path / "fresh"))
@@ -126,7 +135,8 @@ def test_a_full_disk_keeps_finished_runs_and_recomputes_the_rest(
 def test_simulated_enospc_on_a_write_is_one_error_and_loses_nothing_finished(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Without root: the Parquet writer raises ENOSPC on the third run."""
+    """Without root: the Parquet writer raises ENOSPC from the third run on (in the spill
+    directory too)."""
     import pyarrow.parquet as pq
 
     real = pq.write_table
@@ -145,7 +155,8 @@ def test_simulated_enospc_on_a_write_is_one_error_and_loses_nothing_finished(
     message = str(info.value)
     assert info.value.errno == errno.ENOSPC and "\n" not in message
     assert "s000_r00002" in message and "No space left on device" in message
-    assert "2 finished runs are kept" in message and "computed again at the next start" in message
+    assert "2 finished runs are kept" in message
+    assert "1 computed run could be kept nowhere and will be computed again" in message
     assert list(finished_runs(out)) == [(0, 0), (0, 1)]
     monkeypatch.setattr(pq, "write_table", real)
     report = run_sweep(config(), out, InProcessExecutor())

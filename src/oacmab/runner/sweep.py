@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import hashlib
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -35,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from oacmab.atomic import storage_error, umask
+from oacmab.atomic import atomic_directory, storage_error, umask
 from oacmab.storage import (
     MANIFEST,
     QUARANTINE,
@@ -82,6 +84,8 @@ class SweepReport:
     seconds: float
     quarantined: int = 0
     grown: bool = False
+    #: Runs of an earlier, failed write moved in from the spill directory (counted in skipped).
+    imported: int = 0
 
     def line(self) -> str:
         """One line for the terminal."""
@@ -96,6 +100,8 @@ class SweepReport:
             )
         if self.grown:
             extra += "; the sweep was extended (manifest updated)"
+        if self.imported:
+            extra += f"; {self.imported} kept from a failed write moved in"
         return (
             f"{done}/{self.total} runs finished in {self.directory} "
             f"({self.completed} new, {self.skipped} already there) in {self.seconds:.1f} s"
@@ -322,6 +328,45 @@ def repair(directory: Path, config: Any, stream: IO[str] | None = None) -> tuple
     return set(scan.ok), moved
 
 
+def spill_directory(directory: Path, config: Any) -> Path:
+    """Where runs computed but not writable to ``directory`` are kept until the next start:
+    ``<tempdir>/oacmab-spill/<hash of DIR>-<config hash>`` (another filesystem, usually)."""
+    from oacmab.config import config_hash
+
+    where = hashlib.sha256(str(directory.resolve()).encode()).hexdigest()[:16]
+    name = f"{where}-{config_hash(config)[:12]}"
+    return Path(tempfile.gettempdir()) / "oacmab-spill" / name
+
+
+def import_spilled(
+    directory: Path, config: Any, done: set[Any], stream: IO[str] | None = None
+) -> int:
+    """Move the sound runs of this sweep's spill directory into ``directory`` (adding their
+    keys to ``done``), then remove it; return how many were moved in."""
+    spill = spill_directory(directory, config)
+    if not (spill / RUNS).is_dir():
+        return 0
+    scan = scan_runs(
+        spill,
+        checksum=True,
+        expected_steps_rows=int(config.horizon) * len(config.agents),
+        shape=(len(config.scenarios), int(config.runs)),
+    )
+    moved = 0
+    for key, path in scan.ok.items():
+        if key in done:
+            continue
+        with atomic_directory(directory / RUNS / path.name) as tmp:
+            for item in path.iterdir():
+                shutil.copyfile(item, tmp / item.name)
+        done.add(key)
+        moved += 1
+    shutil.rmtree(spill, ignore_errors=True)
+    if moved and stream is not None:
+        stream.write(f"oacmab: moved {moved} run(s) kept in {spill} into {directory}\n")
+    return moved
+
+
 def run_sweep(
     config: Any,
     directory: str | Path,
@@ -359,6 +404,7 @@ def run_sweep(
         check_writable(directory)
         clean_temporary(directory)
         done, moved = repair(directory, config, stream)
+        imported = import_spilled(directory, config, done, stream)
         skipped = len(done)
         remaining = total - skipped
         completed = 0
@@ -367,39 +413,68 @@ def run_sweep(
                 executor = make_executor("local", workers=min(n_workers, remaining))
             stop = threading.Event()
             tasks = iter_tasks(config, done, stop)
+            spill = spill_directory(directory, config)
+            failure: StorageError | None = None
+            spilled = lost = 0
             bar = _progress(total, skipped, progress, stream)
             try:
                 with executor:
                     for _task, output in executor.imap_unordered(execute_task, tasks):
-                        try:
-                            path = write_run(
-                                directory,
+                        if failure is None:
+                            try:
+                                path = write_run(
+                                    directory,
+                                    output.scenario_index,
+                                    output.run_index,
+                                    output.steps,
+                                    output.reports,
+                                )
+                            except StorageError as exc:
+                                failure = exc
+                                stop.set()  # no new runs; those in flight still arrive
+                            else:
+                                completed += 1
+                                bar.update(1)
+                                if on_run is not None:
+                                    on_run(output, path)
+                                continue
+                        try:  # DIR cannot take it: keep it in the spill directory
+                            write_run(
+                                spill,
                                 output.scenario_index,
                                 output.run_index,
                                 output.steps,
                                 output.reports,
                             )
-                        except StorageError as exc:
-                            stop.set()
-                            raise _unwritten(exc, directory, skipped + completed) from exc
-                        completed += 1
-                        bar.update(1)
-                        if on_run is not None:
-                            on_run(output, path)
+                            spilled += 1
+                        except StorageError:
+                            lost += 1
             finally:
                 bar.close()
+            if failure is not None:
+                raise _unwritten(failure, directory, skipped + completed, spill, spilled, lost)
     return SweepReport(
-        directory, total, skipped, completed, time.perf_counter() - start, moved, grown
+        directory, total, skipped, completed, time.perf_counter() - start, moved, grown, imported
     )
 
 
-def _unwritten(exc: StorageError, directory: Path, kept: int) -> StorageError:
-    """The one line for a run computed but not written (it is recomputed at the next start)."""
-    error = StorageError(
-        f"{exc}; {kept} finished run{'s are' if kept != 1 else ' is'} kept in {directory}; "
-        "1 computed run could not be written and the runs in flight were stopped: they are "
-        "computed again at the next start (fix the disk, then run the same command)"
-    )
+def _unwritten(
+    exc: StorageError, directory: Path, kept: int, spill: Path, spilled: int, lost: int
+) -> StorageError:
+    """The one line for runs computed but not written to ``directory``: how many were kept in
+    the spill directory (moved in at the next start) and how many will be computed again."""
+    parts = [f"{exc}; {kept} finished run{'s are' if kept != 1 else ' is'} kept in {directory}"]
+    if spilled:
+        parts.append(
+            f"{spilled} computed run{'s' if spilled != 1 else ''} that could not be written "
+            f"{'are' if spilled != 1 else 'is'} kept in {spill} and moved in at the next start"
+        )
+    if lost:
+        parts.append(
+            f"{lost} computed run{'s' if lost != 1 else ''} could be kept nowhere and "
+            "will be computed again at the next start"
+        )
+    error = StorageError("; ".join(parts) + " (fix the disk, then run the same command)")
     error.errno = exc.errno
     return error
 
