@@ -134,6 +134,9 @@ def test_damage_is_detected_and_resume_repairs_it_exactly(
         assert "\n" not in message
         assert run_dir_name(*KEY) in message or "verify" in message
         assert "oacmab run CONFIG --out" in message and "oacmab verify" in message
+        assert main(["summary", str(out)]) == 2  # one line, no traceback
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("oacmab: error: ") and "\n" not in err and "Traceback" not in err
 
     # resume: the entry moved to quarantine (kept), the run recomputed, rows identical
     report = run_sweep(config(), out, InProcessExecutor())
@@ -146,7 +149,11 @@ def test_damage_is_detected_and_resume_repairs_it_exactly(
         comparable(load_results(out)), comparable(load_results(reference))
     )
     pd.testing.assert_frame_equal(load_reports(out), load_reports(reference))
-    assert main(["verify", str(out)]) == 0
+    assert main(["verify", "-v", str(out)]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert [line for line in listed if line.endswith(": ok")] == [
+        f"{run_dir_name(s, r)}: ok" for s in range(2) for r in range(3)
+    ]
     again = run_sweep(config(), out, InProcessExecutor())
     assert (again.skipped, again.completed, again.quarantined) == (6, 0, 0)
 

@@ -19,10 +19,10 @@ def add_verify(sub: Any) -> None:
         description=textwrap.fill(
             "Check every run directory of DIR against its integrity record (SHA-256, size and "
             "row count of each file), its Parquet schema and the config's row count, decoding "
-            "every page. Prints one line per damaged or stray run and a total; exit status 0 "
-            "when all are sound, 1 when some are not (`oacmab run CONFIG --out DIR` moves them "
-            "to DIR/quarantine and recomputes them). With --adopt CONFIG, re-create a lost "
-            "manifest.json after checking every run against CONFIG.",
+            "every page. Prints one line per damaged or stray run (--verbose: per run) and a "
+            "total; exit status 0 when all are sound, 1 when some are not (`oacmab run CONFIG "
+            "--out DIR` moves them to DIR/quarantine and recomputes them). With --adopt "
+            "CONFIG, re-create a lost manifest.json after checking every run against CONFIG.",
             width=88,
         ),
     )
@@ -33,6 +33,7 @@ def add_verify(sub: Any) -> None:
         default=None,
         help="DIR lost its manifest: check its runs against CONFIG and write one",
     )
+    parser.add_argument("--verbose", "-v", action="store_true", help="also list every sound run")
     parser.set_defaults(handler=_cmd_verify)
 
 
@@ -64,6 +65,9 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         expected_steps_rows=int(config["horizon"]) * len(manifest["agents"]),
         shape=(n_scenarios, runs),
     )
+    if args.verbose:
+        for path in scan.ok.values():
+            print(f"{path.name}: ok")
     for path, why in scan.damaged:
         print(f"{path.name}: damaged: {why}")
     for path, why in scan.stray:
