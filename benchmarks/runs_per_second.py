@@ -59,6 +59,18 @@ def _first_run_seconds() -> tuple[float, float]:
     return times[0], times[1]
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its reaped children (local workers; a
+    Dask cluster's processes are not counted)."""
+    import resource
+
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        usage = resource.getrusage(who)
+        total += usage.ru_utime + usage.ru_stime
+    return total
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs per measurement (20)")
@@ -90,25 +102,29 @@ def main() -> None:
     )
     execute_task(plan_tasks(config)[0])  # warm-up: imports and compile cache, untimed
 
+    load = os.getloadavg()[0]
     rows = []
     for workers in args.workers:
         with tempfile.TemporaryDirectory() as tmp:
             executor = make_executor(args.executor, workers=workers)
+            cpu0 = _cpu_seconds()
             tic = time.perf_counter()
             report = run_sweep(config, Path(tmp) / "out", executor, progress=False)
             seconds = time.perf_counter() - tic
+            cpu = _cpu_seconds() - cpu0
         assert report.completed == args.runs
-        rows.append((workers, executor.name, args.runs, seconds, args.runs / seconds))
+        rows.append((workers, executor.name, args.runs, seconds, args.runs / seconds, cpu))
 
     print(
         f"'{args.agent}', K={k}, C={c}, F={f}, T={args.horizon}, FP={args.fp_rate:g}; "
         f"{_cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
     )
     print()
-    print("| workers | executor | runs | seconds | runs/s |")
-    print("| ---: | --- | ---: | ---: | ---: |")
-    for workers, name, runs, seconds, rate in rows:
-        print(f"| {workers} | {name} | {runs} | {seconds:.2f} | {rate:.2f} |")
+    print("| workers | executor | runs | seconds | runs/s | CPU s/run |")
+    print("| ---: | --- | ---: | ---: | ---: | ---: |")
+    for workers, name, runs, seconds, rate, cpu in rows:
+        print(f"| {workers} | {name} | {runs} | {seconds:.2f} | {rate:.2f} | {cpu / runs:.3f} |")
+    print(f"\nload average at the start: {load:.1f} (other processes share the cores)")
 
 
 if __name__ == "__main__":
