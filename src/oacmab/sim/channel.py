@@ -8,6 +8,16 @@ from the site's true label distribution; otherwise (:math:`\zeta = 0`) its label
 over the F labels, which may by chance equal a likely true label. Reports due after the
 horizon never arrive.
 
+Reporters and negative reports (docs/math.md, 'Negative reports and reporters' reliability'):
+with ``channel.reporters`` declared, each report comes from reporter i with probability
+:math:`\text{share}_i / \sum_j \text{share}_j` and is wrong with that reporter's FP (else
+with ``channel.fp_rate``, one anonymous source). With probability ``negative_prob`` a report
+is negative, "the site does not show f": a correct one takes a fresh draw g from the site's
+true label distribution and names f uniformly among the F - 1 labels other than g; a wrong one
+names f uniformly among the F labels. With no reporters and ``negative_prob = 0`` every report
+is the paper's, drawn from the same uniforms as before (the extra uniforms are drawn after
+them), so results are unchanged.
+
 The randomness of a report is a function of (step referred to, site, report index) only, drawn
 once per run, so every agent of a run sees the same report for the same visit (common random
 numbers).
@@ -34,6 +44,8 @@ class Report:
     step_arrive: int
     label: int
     correct: bool
+    reporter: str = ""
+    negative: bool = False
 
 
 @dataclass(frozen=True)
@@ -43,13 +55,18 @@ class ChannelNoise:
     u_wrong: FloatArray
     u_true_label: FloatArray
     u_uniform_label: FloatArray
+    u_reporter: FloatArray
+    u_negative: FloatArray
+    u_other_label: FloatArray
 
     @classmethod
     def draw(
         cls, rng: np.random.Generator, horizon: int, n_sites: int, reports_per_visit: int
     ) -> ChannelNoise:
         shape = (horizon + 1, n_sites, reports_per_visit)
-        return cls(rng.random(shape), rng.random(shape), rng.random(shape))
+        # the first three in the order of the paper's channel (results unchanged), then the
+        # reporter, negative-report and other-label uniforms
+        return cls(*(rng.random(shape) for _ in range(6)))
 
 
 def draw_label(probs: FloatArray, u: float) -> int:
@@ -85,13 +102,24 @@ def make_reports(
         targets = [(s, visits[s]) for s in range(start, downlink_step + 1) if s in visits]
     else:
         targets = [(downlink_step, k) for k in range(scenario.n_sites)]
+    shares = np.array([r.share for r in channel.reporters])
     out = []
     for step, site in targets:
         for j in range(channel.reports_per_visit):
-            correct = bool(noise.u_wrong[step, site, j] >= channel.fp_rate)
+            fp, name = channel.fp_rate, ""
+            if channel.reporters:
+                who = draw_label(shares, noise.u_reporter[step, site, j])
+                fp, name = channel.reporters[who].fp_rate, channel.reporters[who].name
+            correct = bool(noise.u_wrong[step, site, j] >= fp)
+            negative = bool(noise.u_negative[step, site, j] < channel.negative_prob)
             if correct:
                 label = draw_label(probs[site], noise.u_true_label[step, site, j])
+                if negative:  # a label other than the one the site showed in a fresh draw
+                    other = min(
+                        int(noise.u_other_label[step, site, j] * (n_labels - 1)), n_labels - 2
+                    )
+                    label = other if other < label else other + 1
             else:
                 label = min(int(noise.u_uniform_label[step, site, j] * n_labels), n_labels - 1)
-            out.append(Report(site, step, arrive, label, correct))
+            out.append(Report(site, step, arrive, label, correct, name, negative))
     return out

@@ -54,6 +54,9 @@ REPORT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("label", "int64"),
     ("correct", "bool"),
     ("gamma1", "float64"),
+    ("reporter", "string"),
+    ("negative", "bool"),
+    ("learned_fp", "float64"),
 )
 
 _RUN_DIR = re.compile(r"^s(\d{3,})_r(\d{5,})$")
