@@ -51,10 +51,10 @@ from pydantic import (
 from ..agent import IsotropicPrior, Preference
 from ..component import ParamError, params_of
 from ..errors import ConfigError
-from ..fusion import FUSIONS
+from ..fusion import FUSIONS, GivenFP, LearnedFP
 from ..policy import POLICIES
 from ..reduction import REDUCERS
-from ..sim.specs import ChannelSpec, ScenarioSpec, parse_agent_name
+from ..sim.specs import ChannelSpec, ReporterSpec, ScenarioSpec, parse_agent_name
 from .messages import FieldError, format_validation_error
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -124,12 +124,29 @@ def _registry_section(title: str, registry: Any, exclude: frozenset[str] = froze
 PolicySection = _registry_section("policy", POLICIES)
 FusionSection = _registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
 ReducerSection = _registry_section("reducer", REDUCERS)
+ReporterSection = create_model(
+    "ReporterSection",
+    __base__=_Section,
+    __doc__="One ``[[channel.reporters]]`` table: a simulated scientist (ReporterSpec).",
+    **component_fields(ReporterSpec),
+)
 ChannelSection = create_model(
     "ChannelSection",
     __base__=_Section,
     __doc__="``[channel]``: the scientists' delayed, possibly wrong reports (ChannelSpec).",
     **component_fields(ChannelSpec),
+    reporters=(
+        list[ReporterSection],
+        Field(
+            default_factory=list,
+            description="The scientists, one [[channel.reporters]] table each (name, fp_rate, "
+            "share); none: one anonymous source with channel.fp_rate.",
+        ),
+    ),
 )
+#: How the agents model the channel's reporters: one anonymous source with the assumed FP,
+#: each reporter's true FP, or a learned FP per reporter (LearnedFP, ``belief.learned_*``).
+REPORTER_MODELS = ("anonymous", "true", "learned")
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 BeliefSection = create_model(
     "BeliefSection",
@@ -137,6 +154,16 @@ BeliefSection = create_model(
     __doc__="``[belief]``: the agents' prior, preference, reducer and assumed FP rate.",
     **component_fields(IsotropicPrior, prefix="prior_"),
     **component_fields(Preference, prefix="preference_"),
+    **component_fields(LearnedFP, prefix="learned_"),
+    reporter_model=(
+        Literal[REPORTER_MODELS],
+        Field(
+            default="anonymous",
+            description="How agents model channel.reporters: 'anonymous' (one FP, the assumed "
+            "one, for all), 'true' (each reporter's true FP) or 'learned' (a Beta-learned FP "
+            "per reporter, prior learned_a, learned_b).",
+        ),
+    ),
     reducer=(
         Literal[REDUCERS.names()],  # type: ignore[valid-type]
         Field(
@@ -176,6 +203,14 @@ ScenarioSection = create_model(
     assumed_fp_rate=(
         Probability | None,
         Field(default=None, description="Override of belief.assumed_fp_rate for this scenario."),
+    ),
+    negative_prob=(
+        Probability | None,
+        Field(default=None, description="Override of channel.negative_prob for this scenario."),
+    ),
+    reporter_model=(
+        Literal[REPORTER_MODELS] | None,
+        Field(default=None, description="Override of belief.reporter_model for this scenario."),
     ),
     seed_group=(
         int | None,
@@ -309,7 +344,12 @@ class ExperimentConfig(_Section):
 
         scen = self.scenarios[index]
         where = f"scenarios[{index}]"
-        channel_where = where if scen.fp_rate is not None else "channel"
+        channel_where = (
+            where if scen.fp_rate is not None or scen.negative_prob is not None else "channel"
+        )
+        negative_prob = (
+            self.channel.negative_prob if scen.negative_prob is None else scen.negative_prob
+        )
         scenario = _build(
             ScenarioSpec,
             where,
@@ -318,8 +358,24 @@ class ExperimentConfig(_Section):
         channel = _build(
             ChannelSpec,
             channel_where,
-            **{**self.channel.model_dump(), "fp_rate": self.fp_rate(index)},
+            **{
+                **self.channel.model_dump(),
+                "fp_rate": self.fp_rate(index),
+                "negative_prob": negative_prob,
+            },
         )
+        reporter_model = scen.reporter_model or self.belief.reporter_model
+        reporter = {
+            "anonymous": None,
+            "true": GivenFP(),
+            "learned": _build(
+                LearnedFP,
+                "belief",
+                a=self.belief.learned_a,
+                b=self.belief.learned_b,
+                quantile=self.belief.learned_quantile,
+            ),
+        }[reporter_model]
         belief = self.belief
         reducer_name = belief.reducer
         reducer = _build(
@@ -352,6 +408,7 @@ class ExperimentConfig(_Section):
                     prior,
                     preference,
                     assumed_fp_rate=self.assumed_fp_rate(index),
+                    reporter=reporter,
                 )
             )
         columns = {

@@ -18,7 +18,19 @@ from .scenario import Scenario, sample_scenario
 from .specs import AgentSpec, ChannelSpec, ScenarioSpec
 
 STEP_COLUMNS = ["agent", "t", "arm", "label", "reward", "regret", "decision_seconds"]
-REPORT_COLUMNS = ["agent", "site", "step_ref", "step_arrive", "label", "correct", "gamma1"]
+REPORT_COLUMNS = [
+    "agent",
+    "site",
+    "step_ref",
+    "step_arrive",
+    "label",
+    "correct",
+    "gamma1",
+    "reporter",
+    "negative",
+    "learned_fp",
+]
+_ReportRow = tuple[str, int, int, int, int, bool, float, str, bool, float]
 
 
 @dataclass(frozen=True)
@@ -32,7 +44,10 @@ class SimResult:
         (cumulative pseudo-regret, eq. 2), decision_seconds.
     reports
         one row per report delivered to an agent that fuses reports: agent, site,
-        step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA).
+        step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA), reporter
+        ("" for the anonymous source), negative (the report says the site does not show
+        ``label``), learned_fp (the FP the agent assumes for that reporter's next report,
+        after this one; NaN when the agent declares no reporters).
     psi
         (K,) true :math:`\\psi_k`.
     scenario
@@ -78,15 +93,21 @@ def _run_agent(
     seed: np.random.SeedSequence,
     record: set[int],
     kept: dict[int, tuple[GaussianMixture, ...]],
-    report_rows: list[tuple[str, int, int, int, int, bool, float]],
+    report_rows: list[_ReportRow],
 ) -> pd.DataFrame:
     """One agent's run: its steps table; its fused reports appended to ``report_rows`` and
     its beliefs after the steps in ``record`` put in ``kept``."""
     sites, channel = world.sites, world.channel
     probs, psi = sites.label_probs, sites.psi
     agent = spec.make_agent(
-        sites.contexts, sites.n_labels, sites.preferred_label, channel.fp_rate, psi
+        sites.contexts,
+        sites.n_labels,
+        sites.preferred_label,
+        channel.fp_rate,
+        psi,
+        reporters=channel.reporters,
     )
+    declared = bool(agent.reporters)
     fuses = not isinstance(spec.fusion, NoFusion)
     rng = np.random.default_rng(agent_seed(seed, spec.name))
     arms = np.empty(horizon, dtype=np.int64)
@@ -110,7 +131,11 @@ def _run_agent(
         for rep in pending.pop(t, []):
             if not fuses:
                 continue
-            info = agent.report(rep.site, rep.label)
+            reporter = rep.reporter if declared else None
+            info = agent.report(rep.site, rep.label, reporter=reporter, negative=rep.negative)
+            learned = (
+                agent.reporters[rep.reporter].fp_rate_estimate() if reporter is not None else np.nan
+            )
             report_rows.append(
                 (
                     spec.name,
@@ -120,6 +145,9 @@ def _run_agent(
                     rep.label,
                     rep.correct,
                     np.nan if info.gamma1 is None else info.gamma1,
+                    rep.reporter,
+                    rep.negative,
+                    learned,
                 )
             )
         if t in record:
@@ -174,7 +202,7 @@ def simulate(
     world = _World(sites, channel, noise, u_outcome, downlinks)
     beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = {}
     step_frames = []
-    report_rows: list[tuple[str, int, int, int, int, bool, float]] = []
+    report_rows: list[_ReportRow] = []
     for spec in agents:
         kept: dict[int, tuple[GaussianMixture, ...]] = {}
         step_frames.append(_run_agent(spec, world, horizon, seed, record, kept, report_rows))
@@ -194,6 +222,9 @@ def simulate(
             "label": "int64",
             "correct": "bool",
             "gamma1": "float64",
+            "reporter": "str",
+            "negative": "bool",
+            "learned_fp": "float64",
         }
     )
     return SimResult(steps=steps, reports=reports, psi=psi, scenario=sites, beliefs=beliefs)

@@ -13,7 +13,7 @@ from typing import Any
 
 from ..agent import Agent, IsotropicPrior, Preference
 from ..component import Component, ParamError, param
-from ..fusion import FUSIONS, Fusion, NoFusion
+from ..fusion import FUSIONS, Fusion, GivenFP, NoFusion, Reporter
 from ..policy import POLICIES, Policy
 from ..reduction import Reducer, Runnalls
 
@@ -73,6 +73,53 @@ class ChannelSpec(Component):
         "paper) or 'all' (every site at each downlink).",
         choices=("visited", "all"),
     )
+    negative_prob: float = param(
+        0.0,
+        "Probability that a report is negative ('the site does not show label f'): if correct, "
+        "f is uniform over the labels other than one the site shows in a fresh draw; if wrong, "
+        "uniform over the F labels.",
+        ge=0.0,
+        le=1.0,
+    )
+    #: The scientists ([[channel.reporters]]); empty: one anonymous source with ``fp_rate``.
+    #: Each report comes from reporter i with probability share_i / sum(shares) and is wrong
+    #: with that reporter's fp_rate (``fp_rate`` above is then unused).
+    reporters: tuple[ReporterSpec, ...] = ()
+
+    def validate(self) -> None:
+        specs = []
+        for i, r in enumerate(self.reporters):
+            if isinstance(r, ReporterSpec):
+                specs.append(r)
+                continue
+            if not isinstance(r, dict):
+                raise ParamError(f"reporters[{i}]", r, "must be a table name, fp_rate, share")
+            try:
+                specs.append(ReporterSpec(**r))
+            except ParamError as exc:
+                raise ParamError(f"reporters[{i}].{exc.field}", exc.value, exc.allowed) from None
+            except TypeError:
+                raise ParamError(
+                    f"reporters[{i}]", r, "must have the fields name, fp_rate, share"
+                ) from None
+        names = [r.name for r in specs]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ParamError(f"reporters[{i}].name", name, "must be unique")
+        object.__setattr__(self, "reporters", tuple(specs))
+
+
+@dataclass(frozen=True)
+class ReporterSpec(Component):
+    """One simulated scientist of the channel: name, true FP rate, share of the reports."""
+
+    name: str = param(doc="The reporter's name (as reports and results name it).")  # type: ignore[assignment]
+    fp_rate: float = param(0.0, "The reporter's true FP rate p(zeta=0).", ge=0.0, le=1.0)
+    share: float = param(1.0, "Relative share of the reports (normalised over reporters).", gt=0.0)
+
+    def validate(self) -> None:
+        if not self.name.strip():
+            raise ParamError("name", self.name, "must be a non-empty string")
 
 
 @dataclass(frozen=True)
@@ -81,6 +128,10 @@ class AgentSpec:
 
     ``assumed_fp_rate`` is the report FP rate the fusion rule assumes; None means the
     channel's true rate (resolved when the agent is made).
+    ``reporter``: how the agent models the channel's reporters; None, one anonymous source
+    (``assumed_fp_rate`` for every report); a :class:`~oacmab.fusion.Reporter` (``LearnedFP``,
+    or ``GivenFP()``, unset meaning each reporter's true FP) declares every channel reporter
+    with that model (a channel without reporters: anonymous).
     """
 
     policy: Policy
@@ -89,6 +140,7 @@ class AgentSpec:
     prior: IsotropicPrior = field(default_factory=IsotropicPrior)
     preference: Preference = field(default_factory=Preference)
     assumed_fp_rate: float | None = None
+    reporter: Reporter | None = None
 
     def __post_init__(self) -> None:
         for role, value, base in (
@@ -100,6 +152,8 @@ class AgentSpec:
         ):
             if not isinstance(value, base):
                 raise TypeError(f"{role} must be a {base.__name__}, got {value!r}")
+        if self.reporter is not None and not isinstance(self.reporter, Reporter):
+            raise TypeError(f"reporter must be a Reporter or None, got {self.reporter!r}")
 
     @property
     def name(self) -> str:
@@ -121,9 +175,19 @@ class AgentSpec:
         preferred_label: int,
         true_fp_rate: float,
         true_psi: Any = None,
+        reporters: tuple[ReporterSpec, ...] = (),
     ) -> Agent:
-        """The online agent this spec describes, for sites with ``contexts`` (K, C)."""
+        """The online agent this spec describes, for sites with ``contexts`` (K, C);
+        ``reporters``: the channel's (declared to the agent unless ``self.reporter`` is None)."""
         fp = true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
+        declared = None
+        if self.reporter is not None and reporters:
+            declared = {
+                r.name: GivenFP(r.fp_rate)
+                if isinstance(self.reporter, GivenFP) and self.reporter.fp_rate is None
+                else self.reporter
+                for r in reporters
+            }
         return Agent(
             contexts,
             n_labels,
@@ -134,6 +198,7 @@ class AgentSpec:
             prior=self.prior,
             preference=self.preference,
             true_psi=true_psi,
+            reporters=declared,
         )
 
 
