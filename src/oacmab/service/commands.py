@@ -140,7 +140,10 @@ def _serve(args: argparse.Namespace) -> int:
         threadpool_limits(1)  # one request's linear algebra on one core; requests run in parallel
     except ImportError:  # pragma: no cover
         pass
+    from .engine import warm_up
+
     store = _store(args.db, create=True)
+    warm_up()
     print(f"serving {args.db} on http://{args.host}:{args.port}/", flush=True)
     uvicorn.run(create_app(store), host=args.host, port=args.port, log_level=args.log_level)
     return 0

@@ -18,7 +18,6 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError
-from sqlalchemy.pool import NullPool
 
 from ..errors import StorageError, UserError
 
@@ -50,7 +49,7 @@ def make_engine(url: str) -> Engine:
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": 60}, poolclass=NullPool
+            url, connect_args={"check_same_thread": False, "timeout": 60}, pool_size=8
         )
 
         @event.listens_for(engine, "connect")

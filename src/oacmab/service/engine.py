@@ -230,3 +230,26 @@ class MissionState:
             assert label is not None
             return self.report(site, label, negative)
         raise ValueError(f"unknown event kind {kind!r}")
+
+
+def warm_up() -> None:
+    """Run every compiled kernel once (decision, reading, report) so that the first request
+    does not wait for the JIT compiler."""
+    from .mission import MissionSpec
+
+    spec = MissionSpec.model_validate(
+        {
+            "name": "warm-up",
+            "labels": ["a", "b", "c"],
+            "x_common": [1.0, 0.0],
+            "sites": [{"name": "s0", "x": [0.0, 1.0]}, {"name": "s1", "x": [1.0, 0.0]}],
+            "reduction": {"max_components": 2},
+        }
+    )
+    state = MissionState.initial(spec)
+    for _ in range(2):
+        _, site, _, _ = state.decide()
+        state.observe(site, 0)
+        state.report(site, 1)
+        if supports_negative():
+            state.report(site, 2, negative=True)
