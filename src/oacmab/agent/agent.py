@@ -15,6 +15,7 @@ mixtures; the agent only swaps its references.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -322,6 +323,7 @@ class Agent:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
+        arrays["checksum"] = np.array(agent_checksum(arrays))
         buffer = io.BytesIO()
         np.savez(buffer, allow_pickle=False, **arrays)
         return atomic_write(path, buffer.getvalue())
@@ -359,6 +361,16 @@ class Agent:
                 raise
             raise ValueError(f"{path}: not a valid oacmab agent file: {_why(exc)}") from exc
         return agent
+
+
+def agent_checksum(entries: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of an agent file's entries but ``checksum``: names, dtypes, shapes, bytes."""
+    digest = hashlib.sha256()
+    for key in sorted(k for k in entries if k != "checksum"):
+        arr = np.ascontiguousarray(entries[key])
+        digest.update(f"{key}|{arr.dtype.str}|{arr.shape}|".encode())
+        digest.update(arr.tobytes())
+    return digest.hexdigest()
 
 
 def _why(exc: BaseException) -> str:
@@ -464,6 +476,13 @@ def _load(path: Path) -> Agent:
             raise ValueError("its 'meta' entry is not a JSON object")
         fmt = meta.get("format")
         if fmt == FORMAT:
+            entries = {k: np.array(data[k]) for k in data.files}
+            if "checksum" not in entries:
+                raise ValueError("no checksum entry (every format-2 file has one)")
+            if str(entries["checksum"]) != agent_checksum(entries):
+                raise ValueError(
+                    "checksum mismatch: the file was changed or damaged after it was saved"
+                )
             parts = {
                 "policy": POLICIES.from_dict(meta["policy"]),
                 "fusion": FUSIONS.from_dict(meta["fusion"]),
