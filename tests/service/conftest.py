@@ -3,7 +3,7 @@
 PostgreSQL: the Debian package's binaries (``/usr/lib/postgresql/*/bin``); ``initdb`` refuses
 to run as root, so as root the cluster is created and run by the ``postgres`` user in a
 directory it owns. Where PostgreSQL is missing the PostgreSQL cases are skipped, except in CI
-(``CI=true``), where that is a failure.
+(``CI=true`` or ``OACMAB_SERVICE_REQUIRED=1``), where that is a failure.
 """
 
 from __future__ import annotations
@@ -32,6 +32,11 @@ ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "examples" / "mission.toml"
 
 
+def required() -> bool:
+    """In CI (``CI=true``, or ``.ci/run``'s ``OACMAB_SERVICE_REQUIRED=1``) nothing is skipped."""
+    return os.environ.get("CI") == "true" or os.environ.get("OACMAB_SERVICE_REQUIRED") == "1"
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -51,7 +56,7 @@ def pg_server() -> Iterator[str]:
     """A fresh PostgreSQL cluster on a free port; yields its admin URL prefix."""
     bindir = _pg_bin()
     if bindir is None:
-        if os.environ.get("CI") == "true":
+        if required():
             pytest.fail("PostgreSQL is not installed (CI must install the postgresql package)")
         pytest.skip("PostgreSQL is not installed")
     root = os.geteuid() == 0

@@ -9,7 +9,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from .conftest import LiveServer, Mission
+from .conftest import LiveServer, Mission, required
 
 CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 
@@ -17,7 +17,7 @@ CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 @pytest.fixture
 def browser():  # type: ignore[no-untyped-def]
     if not (os.access(CHROMIUM, os.X_OK) and os.access(DRIVER, os.X_OK)):
-        if os.environ.get("CI") == "true":
+        if required():
             pytest.fail("chromium and chromium-driver must be installed in CI")
         pytest.skip("chromium / chromedriver not installed")
     from selenium import webdriver
