@@ -447,6 +447,10 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
                 plot_final_histogram(finals[finals.experiment == name], ["aif/psda", "ts/psda"]),
                 figdir / "hist",
             )
+        elif name in ("reporters", "negative"):  # issue 10: oacmab.reproduce.human_reports
+            from .human_reports import draw
+
+            paths += draw(name, steps, reports, figdir)
     timings_path = out / TIMINGS
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
     report = write_report(out, data, timings)

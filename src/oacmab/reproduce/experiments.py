@@ -97,12 +97,37 @@ EXPERIMENTS: dict[str, Experiment] = {
             "AIF and TS over T = 1000, 1000 runs: mean regret, AIF's clusters, histogram",
             seed_offset=5,
         ),
+        # richer human reports (issue 10): oacmab.reproduce.human_reports; the offsets give
+        # root seeds 20250 and 20251 (those of docs/results/human_reports.md)
+        Experiment(
+            "reporters",
+            "sweep",
+            100,
+            100,
+            "reporters_regret, reporters_learned_fp (not in the paper)",
+            "three reporters with FP 0.1, 0.4, 0.8: PSDA assuming 0.4, with the true FPs, with "
+            "learned FPs; AIF and TS, K=5, C=3, F=4",
+            seed_offset=18226,
+        ),
+        Experiment(
+            "negative",
+            "sweep",
+            100,
+            100,
+            "negative_regret_FP0, negative_regret_FP0p4 (not in the paper)",
+            "half of the reports negative vs positive-only vs none at FP 0 and 0.4; AIF and TS",
+            seed_offset=18227,
+        ),
     )
 }
 
 
 def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str, Any]:
     """The runner config (as TOML-like data) of sweep experiment ``name``."""
+    if name in ("reporters", "negative"):  # issue 10: oacmab.reproduce.human_reports
+        from .human_reports import sweep_config as human_reports_config
+
+        return human_reports_config(name, runs, horizon, root_seed + EXPERIMENTS[name].seed_offset)
     if name == "human-benefit":
         agents = [f"{p}/{f}" for p in HUMAN_BENEFIT_POLICIES for f in ("none", "psda")]
         scenarios = [
