@@ -17,6 +17,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from ..service.commands import register as _add_service
 from .common import EXIT_INTERRUPTED, EXIT_USAGE, Parser, fail, missing_extra
 
 
@@ -37,7 +38,7 @@ def _add_reproduce(sub: Any) -> None:
 
 
 #: Subcommand groups in the order ``--help`` lists them; each adds its parsers.
-COMMANDS: list[Callable[[Any], None]] = [_add_run, _add_reproduce]
+COMMANDS: list[Callable[[Any], None]] = [_add_run, _add_reproduce, _add_service]
 
 
 def build_parser() -> argparse.ArgumentParser:
