@@ -48,13 +48,14 @@ from pydantic import (
     model_validator,
 )
 
-from ..agent import IsotropicPrior, Preference
+from ..agent import Forgetting, IsotropicPrior, Preference
 from ..component import ParamError, params_of
 from ..errors import ConfigError
 from ..fusion import FUSIONS, GivenFP, LearnedFP
 from ..policy import POLICIES
 from ..reduction import REDUCERS
 from ..sim.specs import ChannelSpec, ReporterSpec, ScenarioSpec, parse_agent_name
+from ..update.domain import LOGIT_VARIANCE_MAX
 from .messages import FieldError, format_validation_error
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
@@ -80,7 +81,7 @@ class _Section(BaseModel):
 
 
 def _annotation(kind: type | None, choices: tuple[Any, ...] | None, optional: bool) -> Any:
-    ann: Any = Literal[choices] if choices is not None else (kind or Any)  # type: ignore[valid-type]
+    ann: Any = Literal[choices] if choices is not None else (kind or Any)
     return ann | None if optional else ann
 
 
@@ -154,6 +155,7 @@ BeliefSection = create_model(
     __doc__="``[belief]``: the agents' prior, preference, reducer and assumed FP rate.",
     **component_fields(IsotropicPrior, prefix="prior_"),
     **component_fields(Preference, prefix="preference_"),
+    **component_fields(Forgetting, prefix="forgetting_"),
     **component_fields(LearnedFP, prefix="learned_"),
     reporter_model=(
         Literal[REPORTER_MODELS],
@@ -165,7 +167,7 @@ BeliefSection = create_model(
         ),
     ),
     reducer=(
-        Literal[REDUCERS.names()],  # type: ignore[valid-type]
+        Literal[REDUCERS.names()],
         Field(
             default=REDUCERS.names()[0],
             description="Mixture reduction once a belief exceeds its reducer's max_components "
@@ -212,6 +214,33 @@ ScenarioSection = create_model(
         Literal[REPORTER_MODELS] | None,
         Field(default=None, description="Override of belief.reporter_model for this scenario."),
     ),
+    forgetting_rate=(
+        Annotated[float, Field(ge=0.0, lt=1.0)] | None,
+        Field(default=None, description="Override of belief.forgetting_rate for this scenario."),
+    ),
+    preference_schedule=(
+        list[Annotated[list[int], Field(min_length=2, max_length=2)]],
+        Field(
+            default=[],
+            description="[[step, label], ...]: label becomes the preferred label from step on "
+            "(steps in 1..T, increasing; labels in 0..F-1); unset: preferred_label throughout.",
+        ),
+    ),
+    preference_order=(
+        list[int],
+        Field(
+            default=[],
+            description="The labels preference_every cycles through (default f_p, f_p+1, ... "
+            "mod F).",
+        ),
+    ),
+    site_switch_steps=(
+        list[int],
+        Field(
+            default=[],
+            description="Steps (in 1..T, increasing) from which every site's Theta is redrawn.",
+        ),
+    ),
     seed_group=(
         int | None,
         Field(
@@ -247,22 +276,22 @@ class ExperimentConfig(_Section):
     runs: int = Field(..., ge=1, description="Monte Carlo runs per scenario (paper: 100).")
     horizon: int = Field(..., ge=1, description="T: steps per run (paper: 100).")
     agents: list[str] = Field(..., min_length=1, description=_agents_doc())
-    policy: PolicySection = Field(  # type: ignore[valid-type]
+    policy: PolicySection = Field(
         default=PolicySection(), description="Policy parameters."
     )
-    fusion: FusionSection = Field(  # type: ignore[valid-type]
+    fusion: FusionSection = Field(
         default=FusionSection(), description="Fusion rule parameters."
     )
-    reducer: ReducerSection = Field(  # type: ignore[valid-type]
+    reducer: ReducerSection = Field(
         default=ReducerSection(), description="Reducer parameters."
     )
-    belief: BeliefSection = Field(  # type: ignore[valid-type]
+    belief: BeliefSection = Field(
         default=BeliefSection(), description="Belief parameters."
     )
-    channel: ChannelSection = Field(  # type: ignore[valid-type]
+    channel: ChannelSection = Field(
         default=ChannelSection(), description="Scientists' report channel."
     )
-    scenarios: list[ScenarioSection] = Field(  # type: ignore[valid-type]
+    scenarios: list[ScenarioSection] = Field(
         ..., min_length=1, description="The scenarios of the sweep (one table each)."
     )
 
@@ -311,8 +340,24 @@ class ExperimentConfig(_Section):
                     "f_p must be the most preferred, so preference_epsilon must be < 1/F = "
                     f"{1.0 / scen.n_labels:.6g}",
                 )
+        for i, scen in enumerate(self.scenarios):
+            # binary contexts x = x_c + x_k have |x|^2 <= 4 C: the numerical domain's bound
+            bound = self.belief.prior_cov_scale * 4.0 * scen.n_context
+            if bound > LOGIT_VARIANCE_MAX:
+                raise FieldError(
+                    "belief.prior_cov_scale",
+                    self.belief.prior_cov_scale,
+                    f"with C = {scen.n_context} (scenarios[{i}]) the logit prior variance "
+                    f"s |x|^2 can reach {bound:.3g}, beyond the numerical domain of the Laplace "
+                    f"kernel (<= {LOGIT_VARIANCE_MAX:.0e}): must be <= "
+                    f"{LOGIT_VARIANCE_MAX / (4.0 * scen.n_context):.6g}",
+                )
         for i in range(len(self.scenarios)):
             self.plan(i)  # the components' own cross-field checks; raises FieldError
+            try:  # scheduled steps (preferences, site switches) must be in 1..T
+                self.plan(i).scenario.check_horizon(self.horizon)
+            except ParamError as exc:
+                raise FieldError(f"scenarios[{i}].{exc.field}", exc.value, exc.allowed) from None
         return self
 
     # ---- derived values ----------------------------------------------------------------------
@@ -354,6 +399,9 @@ class ExperimentConfig(_Section):
             ScenarioSpec,
             where,
             **{f.name: getattr(scen, f.name) for f, _, _ in params_of(ScenarioSpec)},
+            preference_schedule=tuple(tuple(p) for p in scen.preference_schedule),
+            preference_order=tuple(scen.preference_order),
+            site_switch_steps=tuple(scen.site_switch_steps),
         )
         channel = _build(
             ChannelSpec,
@@ -387,6 +435,11 @@ class ExperimentConfig(_Section):
             IsotropicPrior, "belief", mean=belief.prior_mean, cov_scale=belief.prior_cov_scale
         )
         preference = _build(Preference, "belief", epsilon=belief.preference_epsilon)
+        forgetting = _build(
+            Forgetting,
+            where if scen.forgetting_rate is not None else "belief",
+            rate=belief.forgetting_rate if scen.forgetting_rate is None else scen.forgetting_rate,
+        )
         agents = []
         for name in self.agents:
             policy_name, fusion_name = parse_agent_name(name)
@@ -408,6 +461,7 @@ class ExperimentConfig(_Section):
                     prior,
                     preference,
                     assumed_fp_rate=self.assumed_fp_rate(index),
+                    forgetting=forgetting,
                     reporter=reporter,
                 )
             )

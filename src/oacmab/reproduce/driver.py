@@ -223,6 +223,11 @@ def final_regrets_table(out: Path) -> pd.DataFrame:
     frames = []
     for name in present_experiments(out):
         d = out / name
+        if EXPERIMENTS[name].kind == "dynamic":
+            from .dynamic import final_regrets
+
+            frames.append(final_regrets(d, name))
+            continue
         if name == POSTERIOR:
             meta = json.loads((d / "meta.json").read_text())
             st = pd.read_parquet(d / "steps.parquet")
@@ -326,6 +331,21 @@ def reproduce(
             report = run_sweep(config, out / exp_name, ex, progress=progress, stream=stream)
             summary.computed[exp_name] = report.completed
             summary.kept[exp_name] = report.skipped
+        elif exp.kind == "dynamic":  # oacmab.reproduce.dynamic (issue 11)
+            from . import dynamic
+
+            summary.computed[exp_name], summary.kept[exp_name] = dynamic.run(
+                exp_name,
+                out / exp_name,
+                n_runs,
+                horizon,
+                root_seed + exp.seed_offset,
+                lambda: make_executor(
+                    executor.kind, workers=executor.workers, scheduler=executor.scheduler
+                ),
+                progress=progress,
+                stream=stream,
+            )
         else:
             computed, kept = run_posterior_study(
                 out / exp_name, n_steps, root_seed + exp.seed_offset
@@ -400,6 +420,12 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
     finals = pd.read_parquet(out / FINAL_REGRETS)
     for name in names:
         d = out / name
+        if EXPERIMENTS[name].kind == "dynamic":
+            from . import dynamic
+
+            data[name] = dynamic.load(d, name)
+            paths += dynamic.draw(name, data[name], figdir)
+            continue
         if name == POSTERIOR:
             details = json.loads((d / "details.json").read_text())
             marg = pd.read_parquet(d / "marginals.parquet")

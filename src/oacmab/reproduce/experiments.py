@@ -97,6 +97,27 @@ EXPERIMENTS: dict[str, Experiment] = {
             "AIF and TS over T = 1000, 1000 runs: mean regret, AIF's clusters, histogram",
             seed_offset=5,
         ),
+        # changing goals and switching sites (issue 11): oacmab.reproduce.dynamic
+        Experiment(
+            "dynamic-preference",
+            "dynamic",
+            100,
+            100,
+            "dynamic_preference (not in the paper)",
+            "the preferred label switches every 20 steps (T=100) and every 50 (T=200): AIF, "
+            "TS, UCB, egreedy with and without reports at FP 0.2; --horizon sets both T",
+            seed_offset=6,
+        ),
+        Experiment(
+            "switching",
+            "dynamic",
+            100,
+            300,
+            "switching, switch_windows (not in the paper)",
+            "Sec. IV-C-3's conjecture: the sites' Theta redrawn every 50 steps or with hazard "
+            "0.02 over T=300; AIF and TS without and with forgetting (rate tuned on other seeds)",
+            seed_offset=7,
+        ),
         # richer human reports (issue 10): oacmab.reproduce.human_reports; the offsets give
         # root seeds 20250 and 20251 (those of docs/results/human_reports.md)
         Experiment(

@@ -686,6 +686,12 @@ def write_report(out: Path, data: dict[str, Any], timings: dict[str, dict[str, A
     lines += [*summary, "", *body]
     lines += decision_times(data)
     lines += posterior_section(data)
+    from .dynamic import report_sections  # changing goals and switching sites (issue 11)
+
+    lines += report_sections(data)
+    from .human_reports import report_sections as human_report_sections  # issue 10
+
+    lines += human_report_sections(data)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path

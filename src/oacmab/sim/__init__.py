@@ -1,6 +1,7 @@
 """Simulation of the lander scenario: true sites, the scientists' channel, one run."""
 
 from .channel import ChannelNoise, Report, downlink_steps, make_reports
+from .dynamics import Timeline, make_timeline
 from .plan import ScenarioPlan
 from .scenario import Scenario, sample_scenario
 from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate
@@ -17,9 +18,11 @@ __all__ = [
     "ScenarioPlan",
     "ScenarioSpec",
     "SimResult",
+    "Timeline",
     "agent_seed",
     "downlink_steps",
     "make_reports",
+    "make_timeline",
     "parse_agent_name",
     "sample_scenario",
     "simulate",

@@ -14,6 +14,7 @@ from .._validate import FloatArray, check_int
 from ..fusion import NoFusion
 from ..mixture import GaussianMixture
 from .channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
+from .dynamics import Timeline, dynamics_rng, is_dynamic, make_timeline
 from .scenario import Scenario, sample_scenario
 from .specs import AgentSpec, ChannelSpec, ScenarioSpec
 
@@ -40,8 +41,9 @@ class SimResult:
     Attributes
     ----------
     steps
-        one row per (agent, t): agent, t (1..T), arm, label, reward (0/1), regret
-        (cumulative pseudo-regret, eq. 2), decision_seconds.
+        one row per (agent, t): agent, t (1..T), arm, label, reward (0/1: the label is the
+        preferred label in force at t), regret (cumulative pseudo-regret, eq. 2, against the
+        preference and the sites in force at each step), decision_seconds.
     reports
         one row per report delivered to an agent that fuses reports: agent, site,
         step_ref, step_arrive, label, correct, gamma1 (NaN unless fusion is PSDA), reporter
@@ -49,9 +51,9 @@ class SimResult:
         ``label``), learned_fp (the FP the agent assumes for that reporter's next report,
         after this one; NaN when the agent declares no reporters).
     psi
-        (K,) true :math:`\\psi_k`.
+        (K,) true :math:`\\psi_k` (of step 1).
     scenario
-        the sites of the run.
+        the sites of the run (of step 1).
     beliefs
         {agent: {t: the K site beliefs after step t}} for the steps asked for in
         ``record_beliefs`` (empty otherwise).
@@ -62,6 +64,7 @@ class SimResult:
     psi: FloatArray
     scenario: Scenario
     beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = field(default_factory=dict)
+    timeline: Timeline | None = None
 
 
 def _child(seed: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
@@ -84,6 +87,7 @@ class _World:
     noise: ChannelNoise
     u_outcome: FloatArray
     downlinks: frozenset[int]
+    timeline: Timeline
 
 
 def _run_agent(
@@ -109,6 +113,9 @@ def _run_agent(
     )
     declared = bool(agent.reporters)
     fuses = not isinstance(spec.fusion, NoFusion)
+    timeline = world.timeline
+    static = timeline.is_constant
+    psi_t = timeline.psi()
     rng = np.random.default_rng(agent_seed(seed, spec.name))
     arms = np.empty(horizon, dtype=np.int64)
     labels = np.empty(horizon, dtype=np.int64)
@@ -118,6 +125,11 @@ def _run_agent(
     if 0 in record:
         kept[0] = agent.beliefs
     for t in range(1, horizon + 1):
+        if not static:  # what is in force at step t (oacmab.sim.dynamics)
+            if timeline.preferred[t] != agent.preferred_label:
+                agent.set_preference(int(timeline.preferred[t]))
+            agent.true_psi = psi_t[t]
+            probs = timeline.label_probs(t)
         tic = time.perf_counter()
         site = agent.select(rng)
         seconds[t - 1] = time.perf_counter() - tic
@@ -126,7 +138,7 @@ def _run_agent(
         arms[t - 1], labels[t - 1] = site, label
         visits[t] = site
         if t in world.downlinks:
-            for rep in make_reports(channel, sites, world.noise, visits, t):
+            for rep in _reports(channel, timeline, world.noise, visits, t):
                 pending.setdefault(rep.step_arrive, []).append(rep)
         for rep in pending.pop(t, []):
             if not fuses:
@@ -158,15 +170,36 @@ def _run_agent(
             "t": np.arange(1, horizon + 1, dtype=np.int64),
             "arm": arms,
             "label": labels,
-            "reward": (labels == sites.preferred_label).astype(np.int64),
-            "regret": np.cumsum(float(psi.max()) - psi[arms]),
+            "reward": (labels == timeline.preferred[1:]).astype(np.int64),
+            "regret": np.cumsum(psi_t[1:].max(axis=1) - psi_t[np.arange(1, horizon + 1), arms]),
             "decision_seconds": seconds,
         }
     )
 
 
+def _reports(
+    channel: ChannelSpec,
+    timeline: Timeline,
+    noise: ChannelNoise,
+    visits: dict[int, int],
+    t: int,
+) -> list[Report]:
+    """The reports of the downlink after step t; each drawn from the sites in force at the
+    step it refers to."""
+    if len(timeline.epochs) == 1:
+        return make_reports(channel, timeline.sites, noise, visits, t)
+    if channel.report_on != "visited":
+        return make_reports(channel, timeline.epochs[int(timeline.epoch[t])], noise, visits, t)
+    steps = [s for s in range(t - channel.downlink_interval + 1, t + 1) if s in visits]
+    out: list[Report] = []
+    for e in dict.fromkeys(int(timeline.epoch[s]) for s in steps):
+        part = {s: visits[s] for s in steps if timeline.epoch[s] == e}
+        out += make_reports(channel, timeline.epochs[e], noise, part, t)
+    return out
+
+
 def simulate(
-    scenario: ScenarioSpec | Scenario,
+    scenario: ScenarioSpec | Scenario | Timeline,
     channel: ChannelSpec,
     agents: Sequence[AgentSpec],
     horizon: int,
@@ -175,7 +208,8 @@ def simulate(
 ) -> SimResult:
     """Run every agent for ``horizon`` steps against one draw of the sites.
 
-    Common random numbers: the sites (from ``scenario``, a spec or a fixed Scenario), the
+    Common random numbers: the sites (from ``scenario``: a spec, a fixed Scenario, or a
+    :class:`~oacmab.sim.dynamics.Timeline` of preferences and sites per step), the
     outcome uniforms of each step and the report noise are drawn once from ``seed``; agent i's
     policy randomness comes from :func:`agent_seed`. The result depends only on the arguments.
     ``record_beliefs``: steps after which every agent's beliefs are kept (after that step's
@@ -189,8 +223,18 @@ def simulate(
         raise ValueError(f"agents must have distinct names, got {names}")
     if isinstance(scenario, ScenarioSpec):
         sites = sample_scenario(np.random.default_rng(_child(seed, 0)), scenario)
+        timeline = (
+            make_timeline(scenario, sites, horizon, dynamics_rng(seed))
+            if is_dynamic(scenario)
+            else Timeline.constant(sites, horizon)
+        )
+    elif isinstance(scenario, Timeline):
+        if scenario.horizon != horizon:
+            raise ValueError(f"the timeline has T = {scenario.horizon}, horizon = {horizon}")
+        timeline, sites = scenario, scenario.sites
     else:
         sites = scenario
+        timeline = Timeline.constant(sites, horizon)
     u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
     noise = ChannelNoise.draw(
         np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites, channel.reports_per_visit
@@ -199,7 +243,7 @@ def simulate(
     downlinks = frozenset(downlink_steps(channel, horizon))
 
     record = {check_int(t, "record_beliefs[]", minimum=0) for t in record_beliefs}
-    world = _World(sites, channel, noise, u_outcome, downlinks)
+    world = _World(sites, channel, noise, u_outcome, downlinks, timeline)
     beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = {}
     step_frames = []
     report_rows: list[_ReportRow] = []
@@ -227,4 +271,6 @@ def simulate(
             "learned_fp": "float64",
         }
     )
-    return SimResult(steps=steps, reports=reports, psi=psi, scenario=sites, beliefs=beliefs)
+    return SimResult(
+        steps=steps, reports=reports, psi=psi, scenario=sites, beliefs=beliefs, timeline=timeline
+    )

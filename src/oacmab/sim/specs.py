@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..agent import Agent, IsotropicPrior, Preference
+from ..agent import Agent, Forgetting, IsotropicPrior, Preference
 from ..component import Component, ParamError, param
 from ..fusion import FUSIONS, Fusion, GivenFP, NoFusion, Reporter
 from ..policy import POLICIES, Policy
@@ -32,6 +32,26 @@ class ScenarioSpec(Component):
     context_prob: float = param(
         0.5, "P(element = 1) of the binary contexts x_c and x_k (paper: 0.5).", ge=0.0, le=1.0
     )
+    # changing goals and switching sites (oacmab.sim.dynamics); the defaults are the paper's
+    # static study. The tuple-valued fields are configured by config/schema.py.
+    preference_every: int = param(
+        0,
+        "Switch the preferred label every N steps (0: never), to the next label of "
+        "preference_order (default order: f_p, f_p+1, ... mod F), cycling.",
+        ge=0,
+    )
+    site_switch_every: int = param(
+        0, "Redraw every site's Theta every N steps (0: never): new Theta from step N+1, ...", ge=0
+    )
+    site_hazard: float = param(
+        0.0, "Probability per step that every site's Theta is redrawn (0: never).", ge=0.0, le=1.0
+    )
+    site_drift: float = param(
+        0.0, "Sd of a Gaussian random walk of every Theta entry per step (0: no drift).", ge=0.0
+    )
+    preference_schedule: tuple[tuple[int, int], ...] = ()
+    preference_order: tuple[int, ...] = ()
+    site_switch_steps: tuple[int, ...] = ()
 
     def validate(self) -> None:
         if self.preferred_label >= self.n_labels:
@@ -44,6 +64,15 @@ class ScenarioSpec(Component):
             raise ParamError(
                 "theta_high", self.theta_high, f"must be >= theta_low = {self.theta_low!r}"
             )
+        from .dynamics import check_dynamics
+
+        check_dynamics(self)
+
+    def check_horizon(self, horizon: int) -> None:
+        """Every scheduled step must be in 1..T (a :class:`ParamError` naming the entry)."""
+        from .dynamics import check_horizon
+
+        check_horizon(self, horizon)
 
 
 @dataclass(frozen=True)
@@ -140,6 +169,7 @@ class AgentSpec:
     prior: IsotropicPrior = field(default_factory=IsotropicPrior)
     preference: Preference = field(default_factory=Preference)
     assumed_fp_rate: float | None = None
+    forgetting: Forgetting = field(default_factory=Forgetting)
     reporter: Reporter | None = None
 
     def __post_init__(self) -> None:
@@ -149,6 +179,7 @@ class AgentSpec:
             ("reducer", self.reducer, Reducer),
             ("prior", self.prior, IsotropicPrior),
             ("preference", self.preference, Preference),
+            ("forgetting", self.forgetting, Forgetting),
         ):
             if not isinstance(value, base):
                 raise TypeError(f"{role} must be a {base.__name__}, got {value!r}")
@@ -164,7 +195,7 @@ class AgentSpec:
     def parse(cls, name: str, **settings: Any) -> AgentSpec:
         """``AgentSpec.parse('aif/psda')``: the registered policy and fusion rule with their
         default parameters (a bare policy name means fusion ``none``). ``settings`` are the
-        other fields (reducer, prior, preference, assumed_fp_rate)."""
+        other fields (reducer, prior, preference, assumed_fp_rate, forgetting)."""
         policy, fusion = parse_agent_name(name)
         return cls(POLICIES.get(policy)(), FUSIONS.get(fusion)(), **settings)
 
@@ -198,6 +229,7 @@ class AgentSpec:
             prior=self.prior,
             preference=self.preference,
             true_psi=true_psi,
+            forgetting=self.forgetting,
             reporters=declared,
         )
 
