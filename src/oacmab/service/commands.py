@@ -7,9 +7,11 @@ Each subcommand sets ``handler`` (``args -> exit status``); user mistakes raise
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +22,48 @@ __all__ = ["register"]
 _DB_HELP = "database URL: sqlite:///FILE (default engine) or postgresql+psycopg://USER@HOST/DB"
 
 
+def _needs_serve(
+    handler: Callable[[argparse.Namespace], int],
+) -> Callable[[argparse.Namespace], int]:
+    """A handler that says in one line what to install when the serve extra is missing."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.split(".")[0] in _SERVE_MODULES:
+                raise UserError(
+                    f"this command needs the serve extra ({exc.name} is missing): "
+                    "pip install 'oacmab[serve]'"
+                ) from None
+            raise
+
+    return run
+
+
+_SERVE_MODULES = {
+    "sqlalchemy",
+    "alembic",
+    "fastapi",
+    "uvicorn",
+    "psycopg",
+    "httpx",
+    "pyarrow",
+    "starlette",
+    "pydantic",
+}
+
+
 def _store(url: str, create: bool = False) -> Any:
-    from .db import schema_revision
+    from sqlalchemy.engine import make_url
+
+    from .db import check_url, schema_revision
     from .store import Store
+
+    u = make_url(check_url(url))
+    if not create and u.get_backend_name() == "sqlite" and not Path(str(u.database)).exists():
+        raise UserError(f"--db {url}: no such file (run `oacmab mission create` first)")
 
     store = Store(url, create=create)
     if not create and schema_revision(store.engine) is None:
@@ -157,25 +198,25 @@ def register(sub: Any) -> None:
     p = msub.add_parser("create", help="create a mission from a TOML mission file")
     p.add_argument("mission_file", metavar="MISSION.toml")
     p.add_argument("--db", required=True, help=_DB_HELP)
-    p.set_defaults(handler=_create)
+    p.set_defaults(handler=_needs_serve(_create))
 
     p = msub.add_parser("token", help="print a new access token (once, as the last line)")
     p.add_argument("name", metavar="NAME")
     p.add_argument("--role", required=True, choices=["robot", "scientist", "viewer"])
     p.add_argument("--user", required=True, help="who the token is for (shown in the log)")
     p.add_argument("--db", required=True, help=_DB_HELP)
-    p.set_defaults(handler=_token)
+    p.set_defaults(handler=_needs_serve(_token))
 
     p = msub.add_parser("replay", help="recompute the beliefs from the events; exit 0 if equal")
     p.add_argument("name", metavar="NAME")
     p.add_argument("--db", required=True, help=_DB_HELP)
-    p.set_defaults(handler=_replay)
+    p.set_defaults(handler=_needs_serve(_replay))
 
     p = msub.add_parser("export", help="write the events as Parquet (DIR/events.parquet)")
     p.add_argument("name", metavar="NAME")
     p.add_argument("--db", required=True, help=_DB_HELP)
     p.add_argument("--out", required=True, metavar="DIR")
-    p.set_defaults(handler=_export)
+    p.set_defaults(handler=_needs_serve(_export))
 
     p = msub.add_parser("simulate", help="a simulated lander and scientists over HTTP")
     p.add_argument("--url", required=True, help="the server, e.g. http://127.0.0.1:8000")
@@ -191,7 +232,7 @@ def register(sub: Any) -> None:
     p.add_argument("--theta-low", type=float, default=0.0)
     p.add_argument("--theta-high", type=float, default=1.0)
     p.add_argument("--out", help="write the run (arms, labels, regret, psi) as JSON")
-    p.set_defaults(handler=_simulate)
+    p.set_defaults(handler=_needs_serve(_simulate))
 
     p = sub.add_parser("serve", help="serve the missions of a database (API and web page)")
     p.add_argument("--db", required=True, help=_DB_HELP)
@@ -200,4 +241,4 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"]
     )
-    p.set_defaults(handler=_serve)
+    p.set_defaults(handler=_needs_serve(_serve))

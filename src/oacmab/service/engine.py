@@ -29,6 +29,15 @@ from .mission import MissionSpec
 __all__ = ["MissionState", "build_agent", "decide", "decision_rng", "psi_summary"]
 
 
+def make_policy(spec: MissionSpec) -> Any:
+    """The mission's policy component (its parameters validated by the library)."""
+    if hasattr(Agent, "decide"):
+        policy_mod: Any = importlib.import_module("oacmab.policy")
+        return policy_mod.POLICIES.create(spec.policy.name, **spec.policy.params)
+    agent_mod: Any = importlib.import_module("oacmab.agent")
+    return agent_mod.POLICIES[spec.policy.name](**spec.policy.params)
+
+
 def build_agent(spec: MissionSpec) -> Agent:
     """The library agent of a mission, with every site at its prior.
 
@@ -37,7 +46,6 @@ def build_agent(spec: MissionSpec) -> Agent:
     with the older string-typed one.
     """
     contexts = np.asarray(spec.contexts, dtype=float)
-    policy_mod: Any = importlib.import_module("oacmab.policy")
     if hasattr(Agent, "decide"):
         fusion_mod: Any = importlib.import_module("oacmab.fusion")
         reduction_mod: Any = importlib.import_module("oacmab.reduction")
@@ -47,7 +55,7 @@ def build_agent(spec: MissionSpec) -> Agent:
             contexts,
             spec.n_labels,
             spec.preferred_index,
-            policy=policy_mod.POLICIES.create(spec.policy.name, **spec.policy.params),
+            policy=make_policy(spec),
             fusion=fusion_mod.FUSIONS.create(spec.fusion.name, **fusion_params),
             reducer=reduction_mod.REDUCERS.create(
                 spec.reduction.name, max_components=spec.reduction.max_components
@@ -56,7 +64,7 @@ def build_agent(spec: MissionSpec) -> Agent:
             preference=settings.Preference(epsilon=spec.preference_epsilon),
         )
     agent_mod: Any = importlib.import_module("oacmab.agent")
-    policy = agent_mod.POLICIES[spec.policy.name](**spec.policy.params)
+    policy = make_policy(spec)
     dim = spec.n_context * spec.n_labels
     make: Any = Agent
     return cast(

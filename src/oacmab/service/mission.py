@@ -106,22 +106,22 @@ class MissionSpec(_Strict):
         for k, s in enumerate(self.sites):
             if len(s.x) != c:
                 raise ValueError(
-                    f"sites[{k}].x must have length C = {c} (x_common), got {len(s.x)}"
+                    f"sites[{k}].x: must have length C = {c} (x_common), got {len(s.x)}"
                 )
         names = [s.name for s in self.sites]
         if len(set(names)) != len(names):
-            raise ValueError("sites[].name must be distinct")
+            raise ValueError("sites[].name: must be distinct")
         values = [*self.x_common, *(v for s in self.sites for v in s.x)]
         values += [self.prior.mean, self.prior.cov_scale]
         if not all(math.isfinite(v) for v in values):
-            raise ValueError("x_common, sites[].x and prior must be finite numbers")
+            raise ValueError("x_common: x_common, sites[].x and prior must be finite numbers")
         fp = self.preferred_label
         if isinstance(fp, str) and fp not in self.labels:
-            raise ValueError(f"preferred_label {fp!r} is not one of labels {self.labels}")
+            raise ValueError(f"preferred_label: {fp!r} is not one of labels {self.labels}")
         if isinstance(fp, int) and not 0 <= fp < len(self.labels):
-            raise ValueError(f"preferred_label must be in 0..{len(self.labels) - 1}, got {fp}")
+            raise ValueError(f"preferred_label: must be in 0..{len(self.labels) - 1}, got {fp}")
         if self.preference_epsilon >= 1 / len(self.labels):
-            raise ValueError(f"preference_epsilon must be < 1/F = {1 / len(self.labels):.4g}")
+            raise ValueError(f"preference_epsilon: must be < 1/F = {1 / len(self.labels):.4g}")
         return self
 
     # ------------------------------------------------------------------ derived values
@@ -169,12 +169,14 @@ def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
     except ValidationError as exc:
         err = exc.errors()[0]
         msg = str(err["msg"]).removeprefix("Value error, ")
-        raise ConfigError(f"{source}: {_field(tuple(err['loc']))}: {msg}") from None
-    # the policy's own parameters are checked by building the agent once
-    from .engine import build_agent
+        loc = tuple(err["loc"])
+        where = f"{_field(loc)}: " if loc else ""  # a model check names its field itself
+        raise ConfigError(f"{source}: {where}{msg}") from None
+    # the policy's own parameters are checked by the library's policy component
+    from .engine import make_policy
 
     try:
-        build_agent(spec)
+        make_policy(spec)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: policy.params: {exc}") from None
     return spec
