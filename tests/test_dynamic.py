@@ -319,3 +319,85 @@ def test_the_cli_exits_2_on_a_bad_schedule(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0] and rule in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+# ---- the experiments' configs and analysis (oacmab.reproduce.dynamic) --------------------------
+
+
+def test_experiment_configs_parse_and_tuning_uses_other_seeds() -> None:
+    from oacmab.reproduce import dynamic
+
+    for setting, every, horizon in dynamic.PREFERENCE_SETTINGS:
+        cfg = parse_config(dynamic.preference_config(setting, 100, None, 2030))
+        assert cfg.horizon == horizon and cfg.plan(0).scenario.preference_every == every
+        assert cfg.fp_rate(0) == 0.2 and len(cfg.agents) == 8
+    rates = {v: [0.0, 0.01] for v, _ in dynamic.SWITCH_VARIANTS}
+    cfg = parse_config(dynamic.switching_config(rates, 100, None, 2031))
+    assert cfg.horizon == 300
+    plans = [cfg.plan(i) for i in range(len(cfg.scenarios))]
+    assert [p.scenario.site_switch_every for p in plans] == [50, 50, 0, 0]
+    assert [p.scenario.site_hazard for p in plans] == [0.0, 0.0, 0.02, 0.02]
+    assert [p.agents[0].forgetting.rate for p in plans] == [0.0, 0.01, 0.0, 0.01]
+    # a variant's scenarios share sites and outcomes (one seed group); tuning seeds differ
+    assert [p.seed_index for p in plans] == [0, 0, 1, 1]
+    assert dynamic.TUNING_SEED_SHIFT > 0
+    # --horizon scales the switch periods with T
+    assert dynamic.scaled_period(20, 100, 50) == 10 and dynamic.scaled_period(50, 300, None) == 50
+
+
+def _table(regrets: dict[tuple[str, str, int], list[float]], arms: list[int]) -> pd.DataFrame:
+    rows = []
+    for (scen, agent, run), incs in regrets.items():
+        total = 0.0
+        for t, inc in enumerate(incs, start=1):
+            total += inc
+            rows.append((scen, agent, run, t, arms[t - 1], total))
+    return pd.DataFrame(rows, columns=["scenario", "agent", "run", "t", "arm", "regret"])
+
+
+def test_choose_rates_takes_the_lowest_mean_final_regret_of_the_grid() -> None:
+    from oacmab.reproduce import dynamic
+
+    regrets = {}
+    for variant, _ in dynamic.SWITCH_VARIANTS:
+        for rate in dynamic.FORGETTING_GRID:
+            for agent, best in (("aif/none", 0.01), ("ts/none", 0.0)):
+                for run in range(3):
+                    final = abs(rate - best) + 0.1 * run
+                    regrets[(f"{variant}-forget{rate:g}", agent, run)] = [0.0, final]
+    chosen = dynamic.choose_rates(_table(regrets, [0, 0]))
+    assert chosen == {v: {"aif/none": 0.01, "ts/none": 0.0} for v, _ in dynamic.SWITCH_VARIANTS}
+
+
+def test_window_statistics_by_hand() -> None:
+    from oacmab.reproduce import dynamic
+
+    # run 0 stays on a suboptimal site (increment 0.2) for steps 3-6; run 1 is on the best
+    steps = pd.concat(
+        [
+            _table({("s", "aif/none", 0): [0.1, 0.0, 0.2, 0.2, 0.2, 0.2]}, [1, 0, 2, 2, 2, 2]),
+            _table({("s", "aif/none", 1): [0.3, 0.3, 0.0, 0.0, 0.0, 0.0]}, [3, 3, 0, 0, 0, 0]),
+        ]
+    )
+    ws = dynamic.window_stats(steps, 3, 6).set_index("run")
+    assert ws.loc[0, "regret"] == pytest.approx(0.8) and ws.loc[1, "regret"] == 0.0
+    assert ws.loc[0, "locked_suboptimal"] and not ws.loc[1, "locked_suboptimal"]
+    assert ws.loc[0, "best_share"] == 0.0 and ws.loc[1, "best_share"] == 1.0
+    between = dynamic.regret_between(steps, 3, 6).set_index("run").regret
+    assert between.loc[0] == pytest.approx(0.8) and between.loc[1] == 0.0
+
+
+def test_the_hazard_switch_steps_recomputed_by_the_analysis_are_the_simulators() -> None:
+    from oacmab.reproduce import dynamic
+    from oacmab.runner import run_seed
+
+    meta = {"root_seed": 77, "hazard": 0.05}
+    first = dynamic.hazard_first_switches(meta, [0, 1, 2], 60)
+    spec = ScenarioSpec(n_sites=5, n_context=3, n_labels=4, site_hazard=0.05)
+    for run in (0, 1, 2):
+        res = simulate(
+            spec, ChannelSpec(enabled=False), [AgentSpec.parse("oracle")], 60, run_seed(77, 1, run)
+        )  # seed group 1: the hazard variant
+        assert res.timeline is not None
+        changes = res.timeline.changes()
+        assert first.get(run) == (changes[0] if changes else None)
