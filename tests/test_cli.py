@@ -187,3 +187,37 @@ def test_run_on_a_dask_scheduler_address(
     assert "4/4 runs finished" in capsys.readouterr().err
     ref, got = load_results(tmp_path / "ref"), load_results(tmp_path / "d")
     assert ref.drop(columns="decision_seconds").equals(got.drop(columns="decision_seconds"))
+
+
+def test_a_sweep_above_max_memory_is_one_line_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    wide = [{"name": "wide", "n_sites": 5, "n_context": 2000, "n_labels": 4}]
+    path = _write(tmp_path, tiny_config(scenarios=wide))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--max-memory", "1G"]) == 2
+    line = _error_line(capsys)
+    assert "above the limit of 1.0 GiB" in line and "--max-memory" in line
+    assert not (out / "manifest.json").exists()
+    with pytest.raises(SystemExit) as info:
+        main(["run", str(path), "--out", str(out), "--max-memory", "lots"])
+    assert info.value.code == 2
+    assert "--max-memory" in _error_line(capsys)
+
+
+def test_verify_reports_a_damaged_run_and_the_fix(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _write(tmp_path, tiny_config(runs=2, horizon=5))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "-j", "1", "--progress", "never"]) == 0
+    assert main(["verify", str(out)]) == 0
+    assert "4 runs sound, 0 damaged, 0 stray, 0 not computed yet" in capsys.readouterr().out
+    (out / "runs" / "s001_r00001" / "steps.parquet").write_bytes(b"not parquet")
+    assert main(["verify", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out.startswith("s001_r00001: damaged: steps.parquet: unreadable")
+    assert f"`oacmab run CONFIG --out {out}`" in captured.err
+    assert main(["run", str(path), "--out", str(out), "-j", "1", "--progress", "never"]) == 0
+    assert "1 new, 3 already there" in capsys.readouterr().err
+    assert main(["verify", str(out)]) == 0
