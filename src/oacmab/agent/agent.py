@@ -27,6 +27,7 @@ import numpy as np
 
 from .._validate import as_float_array, check_int, check_labels
 from ..atomic import atomic_write
+from ..errors import ConvergenceError
 from ..fusion import (
     FUSIONS,
     PSDA,
@@ -41,6 +42,7 @@ from ..fusion import (
 from ..mixture import GaussianMixture
 from ..policy import POLICIES, ActiveInference, Decision, DecisionView, Oracle, Policy
 from ..reduction import REDUCERS, Reducer, Runnalls
+from ..update.domain import check_domain
 from .forgetting import Forgetting
 from .settings import IsotropicPrior, Preference
 
@@ -125,6 +127,8 @@ class Agent:
         self.contexts.setflags(write=False)
         dim = n_ctx * self.n_labels
         self.beliefs: tuple[GaussianMixture, ...] = _check_prior(prior, n_sites, dim)
+        distinct = {id(b): b for b in self.beliefs}.values()  # one prior is often shared by all
+        check_domain(np.concatenate([b.covs for b in distinct]), ctx, "prior")
         self.counts = np.zeros(n_sites)
         self.successes = np.zeros(n_sites)
         self.label_counts = np.zeros((n_sites, self.n_labels))
@@ -176,7 +180,10 @@ class Agent:
         return k, int(check_labels(label, self.n_labels))
 
     def _replace(self, k: int, belief: GaussianMixture) -> None:
+        """Put site k's new belief in place, reduced; refuse (keeping the old belief) one that
+        is not finite or not SPD, so that the agent never holds a belief it cannot decide on."""
         belief = self.reducer.reduce(belief)
+        _check_usable(belief, k)
         beliefs = list(self.beliefs)
         beliefs[k] = belief
         self.beliefs = tuple(beliefs)
@@ -429,6 +436,18 @@ def _preference_vector(value: Any, n_labels: int) -> np.ndarray:
         raise ValueError(f"preference must have one largest entry (f_p), got {value!r}")
     vec.setflags(write=False)
     return vec
+
+
+def _check_usable(belief: GaussianMixture, site: int) -> None:
+    if not (np.all(np.isfinite(belief.weights)) and np.all(np.isfinite(belief.means))):
+        raise ConvergenceError(f"the update of site {site} gave a non-finite belief; refused")
+    try:
+        np.linalg.cholesky(belief.covs)
+    except np.linalg.LinAlgError:
+        raise ConvergenceError(
+            f"the update of site {site} gave a covariance that is not positive definite; "
+            "refused (the belief is kept as it was)"
+        ) from None
 
 
 def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:
