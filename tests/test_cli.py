@@ -154,9 +154,18 @@ def test_python_m_oacmab_exits_2_without_traceback(tmp_path: Path) -> None:
 def test_console_script_points_at_main() -> None:
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     assert project["scripts"]["oacmab"] == "oacmab.cli:main"
-    deps = " ".join(project["dependencies"])
-    for dep in ("pandas", "pyarrow", "pydantic", "tqdm", "dask[distributed]"):
-        assert dep in deps
+    # the core needs numpy, scipy and numba only; the command line's other needs are extras
+    core = {d.split(">")[0].split("=")[0] for d in project["dependencies"]}
+    assert core == {"numpy", "scipy", "numba"}
+    extras = project["optional-dependencies"]
+    for extra, deps in {
+        "study": ("pandas", "pyarrow", "pydantic", "tqdm", "filelock"),
+        "plot": ("matplotlib",),
+        "dask": ("dask[distributed]",),
+    }.items():
+        for dep in deps:
+            assert dep in " ".join(extras[extra])
+    assert {"study", "plot", "dask", "serve"} <= set(extras) and "all" in extras
 
 
 def test_progress_bar_can_be_forced(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
