@@ -1,0 +1,653 @@
+r"""Lockstep simulation: the R runs of one scenario advance together, step by step.
+
+:func:`simulate_batch` gives, for every seed, the :class:`~oacmab.sim.SimResult` that
+:func:`~oacmab.sim.simulate` gives for it, but each step of an agent is one batched Laplace
+solve for the R runs' belief updates and one for their decisions, not R of each:
+
+* the world of each run (sites, outcome uniforms, report noise, downlink steps) is drawn from the
+  run's own seed exactly as :func:`~oacmab.sim.simulate` draws it, and every policy draw comes
+  from the run's own generator (:func:`~oacmab.sim.agent_seed`), in the same order;
+* single-Gaussian beliefs (no fusion, naive fusion, PSDA assuming FP = 0 or 1: PSDA drops the
+  mixands of zero weight) are kept as arrays ``(R, K, d)`` and ``(R, K, d, d)``; mixture beliefs
+  (PSDA at 0 < FP < 1) as one :class:`~oacmab.mixture.GaussianMixture` per (run, site), their
+  mixands stacked into the same batched solves, with the weight arithmetic, pruning and the
+  reduction (Runnalls, sequential by nature) done per (run, site) by the same formulas as
+  :mod:`oacmab.fusion`;
+* the compiled Newton kernel solves each problem by the same scalar operations whatever else
+  shares the batch (:mod:`oacmab.update._kernel`), the logit moments are computed by the same
+  compiled function as :func:`~oacmab.update.solve_outcomes`, and every reduction over mixands
+  and outcomes runs on arrays of the per-run shape, so the results are bit for bit those of
+  per-run simulation (``tests/test_lockstep.py``); only ``decision_seconds`` differs: it is the
+  batched decision's wall time divided by R.
+
+Features the lockstep path does not cover fall back to per-run :func:`~oacmab.sim.simulate`
+(:func:`lockstep_unsupported` says why): dynamic scenarios (preference schedules, switching or
+drifting sites), reporters and negative reports, forgetting, declared reporters, beliefs to
+record, components other than the registered ones, and any specification field it does not
+know set away from its default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numba import njit
+from scipy.special import softmax
+
+from .._numeric import logsumexp
+from .._validate import FloatArray, IntArray, check_int
+from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities
+from ..mixture import GaussianMixture
+from ..policy import (
+    UCB1,
+    ActiveInference,
+    DecisionView,
+    EpsilonGreedy,
+    Oracle,
+    RandomPolicy,
+    SoftmaxExploration,
+    ThompsonSampling,
+)
+from ..update import laplace_batch, logit_prior, solve_logits
+from .channel import ChannelNoise, Report, downlink_steps, make_reports
+from .dynamics import Timeline, is_dynamic
+from .scenario import Scenario, sample_scenario
+from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, _child, agent_seed, simulate
+from .specs import AgentSpec, ChannelSpec, ScenarioSpec
+
+__all__ = ["lockstep_unsupported", "simulate_batch"]
+
+#: Fields the lockstep path implements; any other field must keep its default value.
+_SCENARIO_FIELDS = frozenset(
+    {"n_sites", "n_context", "n_labels", "preferred_label", "theta_low", "theta_high",
+     "context_prob"}
+)  # fmt: skip
+_CHANNEL_FIELDS = frozenset(
+    {"enabled", "downlink_interval", "report_delay", "fp_rate", "reports_per_visit", "report_on"}
+)
+_AGENT_FIELDS = frozenset({"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate"})
+_POLICIES = (
+    ActiveInference,
+    ThompsonSampling,
+    UCB1,
+    EpsilonGreedy,
+    SoftmaxExploration,
+    RandomPolicy,
+    Oracle,
+)
+_FUSIONS = (NoFusion, NaiveFusion, PSDA)
+
+
+def _non_default(obj: Any, known: frozenset[str]) -> list[str]:
+    """Fields of the dataclass ``obj`` outside ``known`` whose value is not the default."""
+    out = []
+    for f in dataclasses.fields(obj):
+        if f.name in known:
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            out.append(f.name)
+            continue
+        if getattr(obj, f.name) != default:
+            out.append(f.name)
+    return out
+
+
+def lockstep_unsupported(
+    scenario: Any, channel: ChannelSpec, agents: Sequence[AgentSpec], record_beliefs: Any = ()
+) -> str | None:
+    """Why :func:`simulate_batch` must fall back to per-run simulation, or None."""
+    if not isinstance(scenario, ScenarioSpec) or type(scenario) is not ScenarioSpec:
+        return "the scenario is not a plain ScenarioSpec"
+    if is_dynamic(scenario):
+        return "dynamic scenario (preference schedule or switching sites)"
+    bad = _non_default(scenario, _SCENARIO_FIELDS)
+    if bad:
+        return f"scenario fields {bad}"
+    if type(channel) is not ChannelSpec:
+        return "the channel is not a plain ChannelSpec"
+    bad = _non_default(channel, _CHANNEL_FIELDS)
+    if bad:
+        return f"channel fields {bad} (reporters, negative reports, ...)"
+    if tuple(record_beliefs):
+        return "beliefs are recorded"
+    for spec in agents:
+        if type(spec) is not AgentSpec:
+            return f"agent {spec!r} is not a plain AgentSpec"
+        bad = _non_default(spec, _AGENT_FIELDS)
+        if bad:
+            return f"agent {spec.name}: fields {bad} (forgetting, reporters, ...)"
+        if type(spec.policy) not in _POLICIES:
+            return f"agent {spec.name}: policy {type(spec.policy).__name__}"
+        if type(spec.fusion) not in _FUSIONS:
+            return f"agent {spec.name}: fusion {type(spec.fusion).__name__}"
+    return None
+
+
+def simulate_batch(
+    scenario: ScenarioSpec,
+    channel: ChannelSpec,
+    agents: Sequence[AgentSpec],
+    horizon: int,
+    seeds: Sequence[np.random.SeedSequence],
+    record_beliefs: Sequence[int] = (),
+) -> list[SimResult]:
+    """``[simulate(scenario, channel, agents, horizon, s) for s in seeds]``, in lockstep.
+
+    The runs advance together: at each step one batched computation serves every run's
+    decision and one every run's belief update (module docstring). Cases the lockstep path
+    does not cover (:func:`lockstep_unsupported`) are simulated run by run.
+    """
+    seeds = list(seeds)
+    for s in seeds:
+        if not isinstance(s, np.random.SeedSequence):
+            raise TypeError(f"seeds must be numpy.random.SeedSequence, got {type(s).__name__}")
+    if lockstep_unsupported(scenario, channel, agents, record_beliefs) is not None or not seeds:
+        return [
+            simulate(scenario, channel, agents, horizon, s, record_beliefs=record_beliefs)
+            for s in seeds
+        ]
+    names = [a.name for a in agents]
+    if len(set(names)) != len(names):
+        raise ValueError(f"agents must have distinct names, got {names}")
+    horizon = check_int(horizon, "horizon", minimum=1)
+    worlds = [_World.draw(scenario, channel, horizon, s) for s in seeds]
+    steps: list[list[pd.DataFrame]] = [[] for _ in seeds]
+    rows: list[list[tuple[Any, ...]]] = [[] for _ in seeds]
+    for spec in agents:
+        frames = _Lockstep(spec, channel, worlds, horizon, seeds).run(rows)
+        for r, frame in enumerate(frames):
+            steps[r].append(frame)
+    return [_result(w, s, r) for w, s, r in zip(worlds, steps, rows, strict=True)]
+
+
+# ------------------------------------------------------------------------------- worlds
+@dataclasses.dataclass(frozen=True)
+class _World:
+    """One run's sites and common random numbers, drawn as :func:`simulate` draws them."""
+
+    sites: Scenario
+    timeline: Timeline
+    u_outcome: FloatArray
+    noise: ChannelNoise
+    downlinks: frozenset[int]
+
+    @classmethod
+    def draw(
+        cls, spec: ScenarioSpec, channel: ChannelSpec, horizon: int, seed: np.random.SeedSequence
+    ) -> _World:
+        sites = sample_scenario(np.random.default_rng(_child(seed, 0)), spec)
+        u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
+        noise = ChannelNoise.draw(
+            np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites,
+            channel.reports_per_visit,
+        )  # fmt: skip
+        return cls(
+            sites,
+            Timeline.constant(sites, horizon),
+            u_outcome,
+            noise,
+            frozenset(downlink_steps(channel, horizon)),
+        )
+
+
+def _result(world: _World, frames: list[pd.DataFrame], rows: list[tuple[Any, ...]]) -> SimResult:
+    steps = (
+        pd.concat(frames, ignore_index=True)
+        if frames
+        else pd.DataFrame({c: [] for c in STEP_COLUMNS})
+    )
+    reports = pd.DataFrame.from_records(rows, columns=REPORT_COLUMNS)
+    reports = reports.astype(
+        {
+            "site": "int64",
+            "step_ref": "int64",
+            "step_arrive": "int64",
+            "label": "int64",
+            "correct": "bool",
+            "gamma1": "float64",
+            "reporter": "str",
+            "negative": "bool",
+            "learned_fp": "float64",
+        }
+    )
+    sites = world.sites
+    return SimResult(
+        steps=steps,
+        reports=reports,
+        psi=sites.psi,
+        scenario=sites,
+        beliefs={},
+        timeline=world.timeline,
+    )
+
+
+# ----------------------------------------------------------------------------- kernels
+@njit(cache=True, error_model="numpy")
+def _moments_rows(
+    means: FloatArray, covs: FloatArray, xs: FloatArray, m0: FloatArray, s0: FloatArray
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Logit prior of every mixand row ``p`` (means (P, d), covs (P, d, d)) under its own
+    context ``xs[p]``, written to m0 (P, F) and s0 (P, F, F); returns degenerate (P,).
+
+    The operations, in order, of the compiled moments of :func:`~oacmab.update.solve_outcomes`
+    (``m0[f] = sum_c x_c mu[cF+f]``, ``S0[f, g] = sum_a x_a sum_c Sigma[aF+f, cF+g] x_c``,
+    then ``(S0 + S0') / 2``), so the logit priors are bit for bit the per-run ones (the
+    equality tests of ``tests/test_lockstep.py`` hold it to that)."""
+    n_rows = means.shape[0]
+    n_ctx = xs.shape[1]
+    n = means.shape[1] // n_ctx
+    degenerate = np.empty(n_rows, dtype=np.bool_)
+    for row in range(n_rows):
+        x = xs[row]
+        deg = True
+        for c in range(n_ctx):
+            if x[c] != 0.0:
+                deg = False
+        degenerate[row] = deg
+        for f in range(n):
+            s = 0.0
+            for c in range(n_ctx):
+                s += x[c] * means[row, c * n + f]
+            m0[row, f] = s
+        for f in range(n):
+            for g in range(n):
+                s = 0.0
+                for a in range(n_ctx):
+                    t = 0.0
+                    for c in range(n_ctx):
+                        t += covs[row, a * n + f, c * n + g] * x[c]
+                    s += x[a] * t
+                s0[row, f, g] = s
+        for f in range(n):
+            for g in range(f):
+                v = 0.5 * (s0[row, f, g] + s0[row, g, f])
+                s0[row, f, g] = v
+                s0[row, g, f] = v
+    return degenerate
+
+
+def _outcome_terms(
+    means: FloatArray, covs: FloatArray, xs: FloatArray, n_mix: IntArray, n_labels: int
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`~oacmab.update.solve_outcomes` for mixand rows already stacked.
+
+    means (P, d), covs (P, d, d), xs (P, C): the mixands of A arms, arm by arm, ``n_mix`` (A,)
+    mixands each. Returns log_c (P, F) and kl (P, F) in one kernel call, with the problem order
+    and warm starts of :func:`~oacmab.update.solve_outcomes` (arm, outcome, mixand)."""
+    n_prior = means.shape[0]
+    m0 = np.empty((n_prior, n_labels))
+    s0 = np.empty((n_prior, n_labels, n_labels))
+    degenerate = _moments_rows(means, covs, xs, m0, s0)
+    if np.all(n_mix == 1):
+        prior_index = np.repeat(np.arange(n_prior), n_labels)
+        labels = np.tile(np.arange(n_labels), n_prior)
+        within = np.zeros(prior_index.shape[0], dtype=np.int64)
+    else:
+        first = np.repeat(np.cumsum(n_mix) - n_mix, n_mix * n_labels)
+        within = np.concatenate([np.tile(np.arange(m), n_labels) for m in n_mix])
+        labels = np.concatenate([np.repeat(np.arange(n_labels), m) for m in n_mix])
+        prior_index = first + within
+    sol = solve_logits(m0, s0, degenerate, prior_index, labels, want_cov=False, warm=within > 0)
+    log_c = np.empty((n_prior, n_labels))
+    kl = np.empty((n_prior, n_labels))
+    log_c[prior_index, labels] = sol.log_evidence
+    kl[prior_index, labels] = sol.kl
+    return log_c, kl
+
+
+def _efe_tail(
+    log_w: FloatArray, log_c: FloatArray, kl: FloatArray, preference: FloatArray, renorm: bool
+) -> FloatArray:
+    """The arithmetic of :func:`~oacmab.policy.efe.efe_terms_laplace` after its solves, on
+    arms of the same padded mixand count: log_w (A, M), log_c and kl (A, M, F). EFE (A,)."""
+    log_wc = log_w[:, :, None] + log_c
+    log_q = logsumexp(log_wc, axis=1)
+    wc = np.exp(log_wc)
+    ambiguity = -np.einsum("kmf,kmf->k", wc, log_c + kl)
+    if renorm:
+        log_z = logsumexp(log_q, axis=1, keepdims=True)
+        log_q = log_q - log_z
+        ambiguity = ambiguity * np.exp(-log_z[:, 0])
+    q = np.exp(log_q)
+    risk = np.einsum("kf,kf->k", q, log_q - np.log(preference))
+    return np.asarray(risk + ambiguity)
+
+
+# ---------------------------------------------------------------------------- lockstep
+class _Lockstep:
+    """One agent spec over R runs: beliefs, tallies and generators, advanced together."""
+
+    def __init__(
+        self,
+        spec: AgentSpec,
+        channel: ChannelSpec,
+        worlds: list[_World],
+        horizon: int,
+        seeds: list[np.random.SeedSequence],
+    ) -> None:
+        self.spec, self.channel, self.worlds, self.horizon = spec, channel, worlds, horizon
+        self.n_runs = n_runs = len(worlds)
+        first = worlds[0].sites
+        self.n_sites, self.n_labels = first.n_sites, first.n_labels
+        self.agent0 = agent0 = spec.make_agent(
+            first.contexts, first.n_labels, first.preferred_label, channel.fp_rate, first.psi
+        )
+        self.policy, self.fusion, self.reducer = agent0.policy, agent0.fusion, agent0.reducer
+        self.preference = agent0.preference
+        self.preferred = agent0.preferred_label
+        self.contexts = np.stack([np.asarray(w.sites.contexts, dtype=np.float64) for w in worlds])
+        self.probs = np.stack([w.sites.label_probs for w in worlds])  # (R, K, F)
+        self.psi = np.stack([w.sites.psi for w in worlds])
+        self.rngs = [np.random.default_rng(agent_seed(s, spec.name)) for s in seeds]
+        shape = (n_runs, self.n_sites)
+        self.counts, self.successes = np.zeros(shape), np.zeros(shape)
+        self.label_counts = np.zeros((*shape, self.n_labels))
+        self.label_trials = np.zeros((*shape, self.n_labels))
+        self.fuses = not isinstance(self.fusion, NoFusion)
+        fp = self.fusion.fp_rate if isinstance(self.fusion, PSDA) else 0.0
+        prior = agent0.beliefs[0]
+        #: single-Gaussian beliefs throughout: arrays; else one mixture per (run, site)
+        self.gaussian = prior.n_components == 1 and (
+            not isinstance(self.fusion, PSDA) or fp in (0.0, 1.0)
+        )
+        if self.gaussian:
+            self.mu = np.broadcast_to(prior.means[0], (*shape, prior.dim)).copy()
+            self.sig = np.broadcast_to(prior.covs[0], (*shape, prior.dim, prior.dim)).copy()
+        else:
+            self.mix = [list(agent0.beliefs) for _ in range(n_runs)]
+        self.runs = np.arange(n_runs)
+
+    # --------------------------------------------------------------------- decisions
+    def _view(self, r: int, t: int) -> DecisionView:
+        beliefs = tuple(self.mix[r]) if not self.gaussian else (None,) * self.n_sites
+        return DecisionView(
+            beliefs=beliefs,  # type: ignore[arg-type]  # count-based policies read only K
+            contexts=self.contexts[r],
+            preference=self.preference,
+            preferred_label=self.preferred,
+            counts=self.counts[r].copy(),
+            successes=self.successes[r].copy(),
+            t=t,
+            true_psi=self.psi[r],
+        )
+
+    def _stacked(self) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray]:
+        """Every (run, site) belief's mixands stacked: log_w-free rows means (P, d), covs,
+        contexts (P, C); n_mix (R*K,) and the per-run padded count M_r (R,)."""
+        n_mix = np.array([b.n_components for run in self.mix for b in run], dtype=np.int64)
+        means = np.concatenate([b.means for run in self.mix for b in run])
+        covs = np.concatenate([b.covs for run in self.mix for b in run])
+        xs = np.repeat(self.contexts.reshape(-1, self.contexts.shape[-1]), n_mix, axis=0)
+        m_run = n_mix.reshape(self.n_runs, self.n_sites).max(axis=1)
+        return means, covs, xs, n_mix, m_run
+
+    def _efe(self) -> FloatArray:
+        """EFE of every (run, site), (R, K), from one kernel call."""
+        policy = self.policy
+        assert isinstance(policy, ActiveInference)
+        n_runs, n_sites, n_labels = self.n_runs, self.n_sites, self.n_labels
+        if self.gaussian:
+            log_c, kl = _outcome_terms(
+                self.mu.reshape(n_runs * n_sites, -1),
+                self.sig.reshape(n_runs * n_sites, *self.sig.shape[-2:]),
+                self.contexts.reshape(n_runs * n_sites, -1),
+                np.ones(n_runs * n_sites, dtype=np.int64),
+                n_labels,
+            )
+            log_w = np.zeros((n_runs * n_sites, 1))
+            efe = _efe_tail(
+                log_w, log_c[:, None, :], kl[:, None, :], self.preference, policy.renormalize
+            )
+            return efe.reshape(n_runs, n_sites)
+        means, covs, xs, n_mix, m_run = self._stacked()
+        log_c, kl = _outcome_terms(means, covs, xs, n_mix, n_labels)
+        starts = np.cumsum(n_mix) - n_mix
+        weights = [b.weights for run in self.mix for b in run]
+        out = np.empty((n_runs, n_sites))
+        for m in np.unique(m_run):  # runs of one padded mixand count: the per-run shapes
+            runs = np.flatnonzero(m_run == m)
+            n_arm = runs.shape[0] * n_sites
+            lw = np.full((n_arm, m), -np.inf)
+            lc = np.zeros((n_arm, m, n_labels))
+            kk = np.zeros((n_arm, m, n_labels))
+            for i, a in enumerate((runs[:, None] * n_sites + np.arange(n_sites)).ravel()):
+                n, s = n_mix[a], starts[a]
+                with np.errstate(divide="ignore"):
+                    lw[i, :n] = np.log(weights[a])
+                lc[i, :n] = log_c[s : s + n]
+                kk[i, :n] = kl[s : s + n]
+            efe = _efe_tail(lw, lc, kk, self.preference, policy.renormalize)
+            out[runs] = efe.reshape(runs.shape[0], n_sites)
+        return out
+
+    def _ts_psi(self) -> FloatArray:
+        """Thompson sampling's draws of psi (R, K), as ``ThompsonSampling.sample_psi``."""
+        n_runs, n_sites, n_labels = self.n_runs, self.n_sites, self.n_labels
+        u = np.stack([rng.random(n_sites) for rng in self.rngs])
+        eps = np.stack([rng.standard_normal((n_sites, n_labels)) for rng in self.rngs])
+        del u  # with one mixand per site the mixand drawn is always 0 (cdf = [1])
+        prior = logit_prior(
+            self.mu.reshape(n_runs * n_sites, -1),
+            self.sig.reshape(n_runs * n_sites, *self.sig.shape[-2:]),
+            self.contexts.reshape(n_runs * n_sites, -1),
+            n_labels,
+        )
+        s0 = np.where(prior.degenerate[:, None, None], np.eye(n_labels), prior.s0)
+        chol = np.linalg.cholesky(s0)
+        eps = eps.reshape(n_runs * n_sites, n_labels)
+        z = prior.m0 + np.where(prior.degenerate[:, None], 0.0, np.einsum("kij,kj->ki", chol, eps))
+        z = z - z.max(axis=1, keepdims=True)
+        p = np.exp(z)
+        psi = np.asarray(p[:, self.preferred] / p.sum(axis=1))
+        return psi.reshape(n_runs, n_sites)
+
+    def _argmax_random_tie(self, values: FloatArray) -> IntArray:
+        """``argmax_random_tie(rng_r, values[r])`` for every run r."""
+        best = np.argmax(values, axis=1)
+        ties = np.flatnonzero((values == values.max(axis=1, keepdims=True)).sum(axis=1) > 1)
+        for r in ties:
+            cand = np.flatnonzero(values[r] == values[r].max())
+            best[r] = int(self.rngs[r].choice(cand))
+        return best
+
+    def decide(self, t: int) -> IntArray:
+        policy = self.policy
+        if isinstance(policy, ActiveInference):
+            efe = self._efe()
+            if policy.selection == "argmin":
+                return np.argmin(efe, axis=1)
+            k = self.n_sites
+            return np.array(
+                [
+                    int(rng.choice(k, p=softmax(-policy.gamma * efe[r])))
+                    for r, rng in enumerate(self.rngs)
+                ],
+                dtype=np.int64,
+            )
+        if isinstance(policy, ThompsonSampling) and self.gaussian:
+            return self._argmax_random_tie(self._ts_psi())
+        return np.array(
+            [policy.decide(rng, self._view(r, t)).site for r, rng in enumerate(self.rngs)],
+            dtype=np.int64,
+        )
+
+    # ------------------------------------------------------------------------ updates
+    def _gauss_update(self, runs: IntArray, sites: IntArray, labels: IntArray) -> None:
+        """Laplace update of the single-Gaussian beliefs (runs[i], sites[i]) by labels[i]."""
+        res = laplace_batch(
+            self.mu[runs, sites], self.sig[runs, sites], self.contexts[runs, sites],
+            labels, self.n_labels,
+        )  # fmt: skip
+        self.mu[runs, sites] = res.mean
+        self.sig[runs, sites] = res.cov
+
+    def _mix_solve(
+        self, runs: IntArray, sites: IntArray, labels: IntArray
+    ) -> list[tuple[GaussianMixture, FloatArray, FloatArray, FloatArray]]:
+        """Per item: the belief and its mixands' Laplace posteriors (means, covs, log C)."""
+        mixes = [self.mix[r][k] for r, k in zip(runs, sites, strict=True)]
+        n_mix = np.array([m.n_components for m in mixes], dtype=np.int64)
+        res = laplace_batch(
+            np.concatenate([m.means for m in mixes]),
+            np.concatenate([m.covs for m in mixes]),
+            np.repeat(self.contexts[runs, sites], n_mix, axis=0),
+            np.repeat(labels, n_mix),
+            self.n_labels,
+        )
+        out = []
+        start = 0
+        for m, n in zip(mixes, n_mix, strict=True):
+            sl = slice(start, start + n)
+            out.append((m, res.mean[sl], res.cov[sl], res.log_evidence[sl]))
+            start += n
+        return out
+
+    def observe(self, sites: IntArray, labels: IntArray) -> None:
+        runs = self.runs
+        if self.gaussian:
+            self._gauss_update(runs, sites, labels)
+        else:
+            for r, k, (mix, means, covs, log_c) in zip(
+                runs, sites, self._mix_solve(runs, sites, labels), strict=True
+            ):
+                with np.errstate(divide="ignore"):
+                    log_w = np.log(mix.weights) + log_c
+                log_lambda = float(logsumexp(log_w))
+                weights = np.exp(log_w - log_lambda)
+                post = GaussianMixture.unchecked(weights, means, covs).prune()
+                self.mix[r][k] = self.reducer.reduce(post)
+        self.counts[runs, sites] += 1.0
+        self.successes[runs, sites] += (labels == self.preferred).astype(np.float64)
+        self.label_counts[runs, sites, labels] += 1.0
+        self.label_trials[runs, sites] += 1.0
+
+    def fuse(self, runs: IntArray, reps: list[Report]) -> FloatArray:
+        """Fuse one report in each of ``runs`` (distinct); returns gamma1 (NaN: not PSDA)."""
+        sites = np.array([rep.site for rep in reps], dtype=np.int64)
+        labels = np.array([rep.label for rep in reps], dtype=np.int64)
+        fusion = self.fusion
+        n = runs.shape[0]
+        fp = fusion.fp_rate if isinstance(fusion, PSDA) else 0.0
+        if self.gaussian:
+            if isinstance(fusion, NaiveFusion) or fp == 0.0:
+                self._gauss_update(runs, sites, labels)
+                gamma1 = np.full(n, np.nan if isinstance(fusion, NaiveFusion) else 1.0)
+            else:  # PSDA assuming FP = 1: gamma1 = 0, the belief is the prior
+                gamma1 = np.zeros(n)
+            weight = np.ones(n) if isinstance(fusion, NaiveFusion) else gamma1
+        else:
+            gamma1 = np.empty(n)
+            for i, (r, k, (mix, means, covs, log_c)) in enumerate(
+                zip(runs, sites, self._mix_solve(runs, sites, labels), strict=True)
+            ):
+                if isinstance(fusion, PSDA):
+                    post, g1 = _psda_combine(mix, means, covs, log_c, fp, self.n_labels)
+                else:
+                    with np.errstate(divide="ignore"):
+                        log_w = np.log(mix.weights) + log_c
+                    log_lambda = float(logsumexp(log_w))
+                    post = GaussianMixture.unchecked(
+                        np.exp(log_w - log_lambda), means, covs
+                    ).prune()
+                    g1 = np.nan
+                self.mix[r][k] = self.reducer.reduce(post)
+                gamma1[i] = g1
+            weight = np.ones(n) if isinstance(fusion, NaiveFusion) else gamma1
+        self.counts[runs, sites] += weight
+        self.successes[runs, sites] += weight * (labels == self.preferred).astype(np.float64)
+        self.label_counts[runs, sites, labels] += weight
+        self.label_trials[runs, sites] += weight[:, None]
+        return gamma1
+
+    # ---------------------------------------------------------------------------- run
+    def run(self, rows: list[list[tuple[Any, ...]]]) -> list[pd.DataFrame]:
+        horizon, n_runs = self.horizon, self.n_runs
+        channel, name = self.channel, self.spec.name
+        arms = np.empty((n_runs, horizon), dtype=np.int64)
+        labels = np.empty((n_runs, horizon), dtype=np.int64)
+        seconds = np.empty(horizon)
+        u_outcome = np.stack([w.u_outcome for w in self.worlds])  # (R, T+1)
+        visits: list[dict[int, int]] = [{} for _ in range(n_runs)]
+        pending: list[dict[int, list[Report]]] = [{} for _ in range(n_runs)]
+        downlinks = self.worlds[0].downlinks
+        runs = self.runs
+        for t in range(1, horizon + 1):
+            tic = time.perf_counter()
+            sites = self.decide(t)
+            seconds[t - 1] = (time.perf_counter() - tic) / n_runs
+            # draw_label of every run: inverse CDF of the site's label distribution
+            cdf = np.cumsum(self.probs[runs, sites], axis=1)
+            lab = (cdf <= (u_outcome[:, t] * cdf[:, -1])[:, None]).sum(axis=1)
+            lab = np.minimum(lab, self.n_labels - 1)
+            self.observe(sites, lab)
+            arms[:, t - 1], labels[:, t - 1] = sites, lab
+            if not self.fuses:  # reports would be drawn and ignored: nothing to do
+                continue
+            for r in range(n_runs):
+                visits[r][t] = int(sites[r])
+            if t in downlinks:
+                for r, w in enumerate(self.worlds):
+                    for rep in make_reports(channel, w.sites, w.noise, visits[r], t):
+                        pending[r].setdefault(rep.step_arrive, []).append(rep)
+            due = [p.pop(t, []) for p in pending]
+            for j in range(max((len(d) for d in due), default=0)):
+                idx = np.array([r for r in range(n_runs) if len(due[r]) > j], dtype=np.int64)
+                reps = [due[r][j] for r in idx]
+                gamma1 = self.fuse(idx, reps)
+                for r, rep, g in zip(idx, reps, gamma1, strict=True):
+                    rows[r].append(
+                        (name, rep.site, rep.step_ref, rep.step_arrive, rep.label, rep.correct,
+                         float(g), rep.reporter, rep.negative, np.nan)
+                    )  # fmt: skip
+        frames = []
+        for r, w in enumerate(self.worlds):
+            timeline = w.timeline
+            psi_t = timeline.psi()
+            frames.append(
+                pd.DataFrame(
+                    {
+                        "agent": name,
+                        "t": np.arange(1, horizon + 1, dtype=np.int64),
+                        "arm": arms[r],
+                        "label": labels[r],
+                        "reward": (labels[r] == timeline.preferred[1:]).astype(np.int64),
+                        "regret": np.cumsum(
+                            psi_t[1:].max(axis=1) - psi_t[np.arange(1, horizon + 1), arms[r]]
+                        ),
+                        "decision_seconds": seconds,
+                    }
+                )
+            )
+        return frames
+
+
+def _psda_combine(
+    mix: GaussianMixture,
+    post_means: FloatArray,
+    post_covs: FloatArray,
+    log_c: FloatArray,
+    fp: float,
+    n_labels: int,
+) -> tuple[GaussianMixture, float]:
+    """PSDA's mixture and gamma1 from the mixands' Laplace posteriors (the formulas of
+    :func:`oacmab.fusion.psda_posterior`)."""
+    with np.errstate(divide="ignore"):
+        log_w = np.log(mix.weights)
+    log_wc = log_w + log_c
+    log_lambda = float(logsumexp(log_wc))
+    gamma = association_probabilities(log_lambda, fp, n_labels)
+    w_post = np.exp(log_wc - log_lambda)
+    weights = np.concatenate([gamma[0] * mix.weights, gamma[1] * w_post])
+    weights = weights / weights.sum()
+    means = np.concatenate([mix.means, post_means])
+    covs = np.concatenate([mix.covs, post_covs])
+    return GaussianMixture.unchecked(weights, means, covs).prune(), float(gamma[1])
