@@ -1,11 +1,15 @@
 """A sweep's peak memory, estimated before it starts, and the limit it must stay under.
 
-The estimate is deliberately simple and on the high side; it counts, per worker process, the
-interpreter with its imports, every agent's K beliefs at twice ``max_components`` mixands
-(PSDA doubles a belief before it is reduced) of d x d covariances (d = C F) with the Laplace
-solver's workspace, and the per-run tables (horizon x agents steps rows, as many reports rows
-at most) in their pandas and Arrow copies; in the main process the tables of the runs in
+The estimate is simple and on the high side; it counts, per worker process, the interpreter
+with its imports and working memory, every agent's K beliefs at twice ``max_components``
+mixands (PSDA doubles a belief before it is reduced) of two d x d matrices each (d = C F: the
+covariance and its factor), and the per-run tables (horizon x agents steps rows, as many reports
+rows at most) in their pandas and Arrow copies; in the main process the tables of the runs in
 flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily.
+
+Measured (one run of 'aif/psda' and 'ts/psda', K = 5, F = 4, T = 40, in-process; peak RSS
+against the estimate): C = 3: 301 MiB vs 321 MiB; C = 60: 309 MiB vs 498 MiB; C = 200: 396 MiB
+vs 2.2 GiB (short runs fill few mixands; long ones approach the bound).
 """
 
 from __future__ import annotations
@@ -18,14 +22,15 @@ from typing import Any
 from ..errors import UserError
 
 #: Resident size of one Python process with numpy, scipy, numba (compiled kernels), pandas and
-#: pyarrow imported, measured on Linux (~190 MB), rounded up.
-PROCESS_BYTES = 256 * 2**20
+#: pyarrow imported, plus its working memory: 248 MiB after the imports and 301 MiB at the end
+#: of one small run, measured on Linux; rounded up.
+PROCESS_BYTES = 320 * 2**20
 #: Bytes per row of a results table (about 17 columns, strings included), counted 3 times
 #: (the simulator's frame, the Arrow table, Parquet encoding buffers).
 ROW_BYTES = 3 * 200
-#: Covariance-sized arrays per mixand: the covariance, its Cholesky factor and inverse, and
-#: the Laplace solver's Hessian and workspace.
-MATRICES_PER_MIXAND = 6
+#: Covariance-sized arrays per mixand: the covariance and its factor (the Laplace solver works
+#: in the F-dimensional logit space, so its workspace is small).
+MATRICES_PER_MIXAND = 2
 #: The default limit: this fraction of the machine's physical memory.
 DEFAULT_MEMORY_FRACTION = 0.5
 
