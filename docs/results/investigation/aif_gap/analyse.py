@@ -119,6 +119,13 @@ def main(directory: str) -> None:
             f"Share of AIF's total regret from the locked runs: "
             f"{x[locked].sum() / x.sum():.2f}.\n"
         )
+        if "aif-prior1/psda" in wide:
+            for b in ("egreedy/psda", "softmax/psda", "greedy-bayes/psda"):
+                t = directional_test(wide["aif-prior1/psda"], wide[b], "less")
+                print(
+                    f"- aif-prior1/psda minus {b}: {t.diff_mean:+.2f} ± {t.diff_se:.2f} "
+                    f"(one-sided p: t {t.p_t:.2g}, Wilcoxon {t.p_rank:.2g})"
+                )
         for other in ("egreedy/psda", "egreedy-bayes/psda", "ts/psda"):
             if other not in wide:
                 continue
