@@ -238,7 +238,12 @@ def test_rerun_keeps_finished_runs_and_plot_redraws(reproduced) -> None:
         (out / "figures" / f"{stem}.png").unlink()
     figures, report = redraw(out)
     assert (out / "figures" / "varying_FP.png").exists()
-    assert len(figures) == 2 * sum(len(v) for v in FIGURES.values())
+    # every figure of the paper's experiments is redrawn (experiments added for other issues
+    # draw further figures of their own, checked by their tests)
+    drawn = {(p.stem, p.suffix) for p in figures}
+    expected = {(stem, ext) for v in FIGURES.values() for stem in v for ext in (".png", ".pdf")}
+    assert expected <= drawn and len(drawn) == len(figures)
+    assert all(p.exists() for p in figures)
     assert report.exists()
 
 
