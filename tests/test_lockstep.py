@@ -8,6 +8,9 @@ equal: every reduction runs on arrays of the per-run shape).
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -123,3 +126,88 @@ def test_bad_seeds() -> None:
     with pytest.raises(TypeError, match="SeedSequence"):
         simulate_batch(SCENARIO, ChannelSpec(), [AgentSpec.parse("aif")], 5, [1, 2])  # type: ignore[list-item]
     assert simulate_batch(SCENARIO, ChannelSpec(), [AgentSpec.parse("aif")], 5, []) == []
+
+
+# ------------------------------------------------------------------------ sweeps in batches
+def test_batched_sweeps_equal_single_run_sweeps(tmp_path: Path) -> None:
+    from oacmab import load_reports, load_results
+    from oacmab.runner import InProcessExecutor, LocalExecutor, run_sweep
+    from sweep_helpers import comparable, config
+
+    cfg = config(runs=5)
+    run_sweep(cfg, tmp_path / "single", InProcessExecutor(), batch_size=1)
+    run_sweep(cfg, tmp_path / "b2", InProcessExecutor(), batch_size=2)
+    run_sweep(cfg, tmp_path / "b5", LocalExecutor(2), batch_size=5)
+    expected_steps = comparable(load_results(tmp_path / "single"))
+    expected_reports = load_reports(tmp_path / "single")
+    for name in ("b2", "b5"):
+        pd.testing.assert_frame_equal(comparable(load_results(tmp_path / name)), expected_steps)
+        pd.testing.assert_frame_equal(load_reports(tmp_path / name), expected_reports)
+
+
+def test_batch_size_auto_and_bad_values() -> None:
+    from oacmab.runner.batch import MAX_BATCH, resolve_batch_size
+    from sweep_helpers import config
+
+    small = config(runs=5)
+    assert resolve_batch_size("auto", small, 10, 2) == 1  # a tiny sweep: single runs
+    big = config(runs=1000, horizon=1000)
+    assert resolve_batch_size("auto", big, 2000, 2) == MAX_BATCH
+    assert resolve_batch_size("auto", config(runs=100, horizon=1000), 200, 2) == 50
+    assert resolve_batch_size(7, small, 10, 2) == 7
+    for bad in (0, -1, 2.5, True, "many"):
+        with pytest.raises(ValueError, match="batch_size"):
+            resolve_batch_size(bad, small, 10, 2)  # type: ignore[arg-type]
+
+
+def test_sigkill_during_batched_sweep_then_resume_gives_the_uninterrupted_rows(
+    tmp_path: Path,
+) -> None:
+    """A batch killed before its runs are written is computed again; the runs written are
+    kept (each atomically); the resumed sweep equals an uninterrupted single-run sweep."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from oacmab import load_reports, load_results
+    from oacmab.config import parse_config
+    from oacmab.runner import InProcessExecutor, run_sweep
+    from oacmab.storage import RUNS, finished_runs
+    from sweep_helpers import child_env, comparable, tiny_config, to_toml
+
+    data = tiny_config(runs=32, horizon=40, agents=["ts/psda", "aif/naive"])
+    data["scenarios"] = data["scenarios"][:1]
+    cfg_path = tmp_path / "sweep.toml"
+    cfg_path.write_text(to_toml(data))
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "oacmab", "run", str(cfg_path), "--out", str(out)]
+    cmd += ["--workers", "2", "--batch-size", "4", "--progress", "never"]
+    proc = subprocess.Popen(
+        cmd, env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 180
+        while not finished_runs(out):
+            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert time.monotonic() < deadline, "no run finished within 180 s"
+            time.sleep(0.02)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        if proc.stderr:
+            proc.stderr.close()
+    n_before = len(finished_runs(out))
+    assert 1 <= n_before < 32, "the sweep finished before it could be killed"
+    resumed = subprocess.run(cmd, env=child_env(), capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{32 - n_before} new, {n_before} already there" in resumed.stderr
+    assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
+    run_sweep(parse_config(data), tmp_path / "clean", InProcessExecutor(), batch_size=1)
+    killed, clean = load_results(out), load_results(tmp_path / "clean")
+    assert len(killed) == 32 * 2 * 40
+    pd.testing.assert_frame_equal(comparable(killed), comparable(clean))
+    pd.testing.assert_frame_equal(load_reports(out), load_reports(tmp_path / "clean"))

@@ -38,6 +38,19 @@ def positive_int(text: str) -> int:
     return value
 
 
+def batch_size(text: str) -> int | str:
+    """``--batch-size``: ``auto`` or an integer >= 1."""
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be 'auto' or an integer >= 1, got {text!r}")
+    return value
+
+
 def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--executor``, ``--scheduler`` and ``--progress`` (run, reproduce)."""
     parser.add_argument(
@@ -60,6 +73,15 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="Dask scheduler address (e.g. tcp://host:8786); without it --executor dask "
         "starts a LocalCluster",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=batch_size,
+        metavar="N",
+        default="auto",
+        help="runs of one scenario per task, simulated in lockstep (results do not depend on "
+        "it); default auto: single runs for small sweeps, else up to 100 runs, at least two "
+        "batches per worker",
     )
     parser.add_argument(
         "--progress",

@@ -85,7 +85,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                 args.out,
                 runs=args.runs,
                 horizon=args.horizon,
-                executor=ExecutorChoice(args.executor, args.workers, args.scheduler),
+                executor=ExecutorChoice(
+                    args.executor, args.workers, args.scheduler, args.batch_size
+                ),
                 root_seed=DEFAULT_ROOT_SEED if args.seed is None else args.seed,
                 progress=PROGRESS[args.progress],
             )

@@ -82,6 +82,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             workers=args.workers,
             progress=PROGRESS[args.progress],
             max_memory=args.max_memory,
+            batch_size=args.batch_size,
         )
         sys.stderr.write(f"oacmab: {report.line()}\n")
         return 0

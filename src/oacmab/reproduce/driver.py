@@ -50,11 +50,13 @@ class ReproduceError(UserError):
 
 @dataclass(frozen=True)
 class ExecutorChoice:
-    """Where sweeps run: ``kind`` "local" or "dask", ``workers``, Dask ``scheduler``."""
+    """Where sweeps run: ``kind`` "local" or "dask", ``workers``, Dask ``scheduler``;
+    ``batch_size``: runs per task, simulated in lockstep (``run_sweep``'s)."""
 
     kind: str = "local"
     workers: int | None = None
     scheduler: str | None = None
+    batch_size: int | str = "auto"
 
 
 @dataclass
@@ -328,7 +330,14 @@ def reproduce(
             ex = make_executor(
                 executor.kind, workers=executor.workers, scheduler=executor.scheduler
             )
-            report = run_sweep(config, out / exp_name, ex, progress=progress, stream=stream)
+            report = run_sweep(
+                config,
+                out / exp_name,
+                ex,
+                progress=progress,
+                stream=stream,
+                batch_size=executor.batch_size,
+            )
             summary.computed[exp_name] = report.completed
             summary.kept[exp_name] = report.skipped
         elif exp.kind == "dynamic":  # oacmab.reproduce.dynamic (issue 11)

@@ -55,6 +55,7 @@ from oacmab.storage import (
 )
 
 from ..errors import StorageError, UserError
+from .batch import imap_batches, resolve_batch_size
 from .executors import Executor, default_workers, make_executor
 from .resources import check_memory, default_memory_limit
 from .tasks import RunOutput, RunTask, execute_task
@@ -377,6 +378,7 @@ def run_sweep(
     stream: IO[str] | None = None,
     on_run: Callable[[RunOutput, Path], None] | None = None,
     max_memory: int | str | None = "default",
+    batch_size: int | str | None = 1,
 ) -> SweepReport:
     """Run every unfinished run of ``config`` into ``directory``; see the module docstring.
 
@@ -385,6 +387,9 @@ def run_sweep(
     shows it only on a terminal. ``on_run`` is called after each run is written.
     ``max_memory``: refuse a sweep whose estimated peak memory is above this many bytes
     (default: half the machine's memory; None: no limit).
+    ``batch_size``: runs of one scenario per task, simulated in lockstep (``oacmab.runner.batch``;
+    1: one run per task; ``"auto"``: chosen from the sweep's size and the workers). Results do
+    not depend on it; every run is still written atomically as it arrives.
     """
     stream = sys.stderr if stream is None else stream
     directory = Path(directory)
@@ -419,7 +424,13 @@ def run_sweep(
             bar = _progress(total, skipped, progress, stream)
             try:
                 with executor:
-                    for _task, output in executor.imap_unordered(execute_task, tasks):
+                    batch = resolve_batch_size(batch_size, config, remaining, n_workers)
+                    outputs = (
+                        executor.imap_unordered(execute_task, tasks)
+                        if batch == 1
+                        else imap_batches(executor, tasks, batch)
+                    )
+                    for _task, output in outputs:
                         if failure is None:
                             try:
                                 path = write_run(

@@ -54,7 +54,7 @@ from ..policy import (
     ThompsonSampling,
 )
 from ..update import laplace_batch, logit_prior, solve_logits
-from .channel import ChannelNoise, Report, downlink_steps, make_reports
+from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
 from .scenario import Scenario, sample_scenario
 from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, _child, agent_seed, simulate
@@ -160,13 +160,14 @@ def simulate_batch(
         raise ValueError(f"agents must have distinct names, got {names}")
     horizon = check_int(horizon, "horizon", minimum=1)
     worlds = [_World.draw(scenario, channel, horizon, s) for s in seeds]
-    steps: list[list[pd.DataFrame]] = [[] for _ in seeds]
-    rows: list[list[tuple[Any, ...]]] = [[] for _ in seeds]
+    steps: list[list[dict[str, Any]]] = [[] for _ in seeds]
+    reports: list[list[dict[str, Any]]] = [[] for _ in seeds]
     for spec in agents:
-        frames = _Lockstep(spec, channel, worlds, horizon, seeds).run(rows)
-        for r, frame in enumerate(frames):
-            steps[r].append(frame)
-    return [_result(w, s, r) for w, s, r in zip(worlds, steps, rows, strict=True)]
+        frames, columns = _Lockstep(spec, channel, worlds, horizon, seeds).run()
+        for r in range(len(seeds)):
+            steps[r].append(frames[r])
+            reports[r].append(columns[r])
+    return [_result(w, s, r) for w, s, r in zip(worlds, steps, reports, strict=True)]
 
 
 # ------------------------------------------------------------------------------- worlds
@@ -179,6 +180,10 @@ class _World:
     u_outcome: FloatArray
     noise: ChannelNoise
     downlinks: frozenset[int]
+    #: (T+1, K, R_v): the label and correctness of the report on (step, site, j), had the
+    #: site been visited at that step (what ``make_reports`` draws from the same uniforms)
+    report_label: IntArray
+    report_correct: np.ndarray
 
     @classmethod
     def draw(
@@ -190,39 +195,37 @@ class _World:
             np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites,
             channel.reports_per_visit,
         )  # fmt: skip
+        # make_reports' draws for every (step, site, j) at once: draw_label's inverse CDF
+        # (the number of cdf entries <= u * cdf[-1], at most F - 1) and the uniform label
+        n_labels = sites.n_labels
+        cdf = np.cumsum(sites.label_probs, axis=1)[None, :, None, :]  # (1, K, 1, F)
+        true_label = (cdf <= (noise.u_true_label[..., None] * cdf[..., -1:])).sum(axis=-1)
+        true_label = np.minimum(true_label, n_labels - 1)
+        wrong_label = np.minimum((noise.u_uniform_label * n_labels).astype(np.int64), n_labels - 1)
+        correct = noise.u_wrong >= channel.fp_rate
         return cls(
             sites,
             Timeline.constant(sites, horizon),
             u_outcome,
             noise,
             frozenset(downlink_steps(channel, horizon)),
+            np.where(correct, true_label, wrong_label),
+            correct,
         )
 
 
-def _result(world: _World, frames: list[pd.DataFrame], rows: list[tuple[Any, ...]]) -> SimResult:
-    steps = (
-        pd.concat(frames, ignore_index=True)
-        if frames
-        else pd.DataFrame({c: [] for c in STEP_COLUMNS})
-    )
-    reports = pd.DataFrame.from_records(rows, columns=REPORT_COLUMNS)
-    reports = reports.astype(
-        {
-            "site": "int64",
-            "step_ref": "int64",
-            "step_arrive": "int64",
-            "label": "int64",
-            "correct": "bool",
-            "gamma1": "float64",
-            "reporter": "str",
-            "negative": "bool",
-            "learned_fp": "float64",
-        }
-    )
+def _frame(parts: list[dict[str, Any]], names: list[str]) -> pd.DataFrame:
+    """One table from the agents' column dicts (in agent order), built once."""
+    return pd.DataFrame({c: np.concatenate([p[c] for p in parts]) for c in names}, columns=names)
+
+
+def _result(world: _World, steps: list[dict[str, Any]], reports: list[dict[str, Any]]) -> SimResult:
+    # the dtypes of simulate's tables: int64, bool, float64 columns as built; the string
+    # columns become pandas' string dtype as there (the equality tests compare the dtypes)
     sites = world.sites
     return SimResult(
-        steps=steps,
-        reports=reports,
+        steps=_frame(steps, STEP_COLUMNS),
+        reports=_frame(reports, REPORT_COLUMNS).astype({"reporter": "str"}),
         psi=sites.psi,
         scenario=sites,
         beliefs={},
@@ -530,10 +533,9 @@ class _Lockstep:
         self.label_counts[runs, sites, labels] += 1.0
         self.label_trials[runs, sites] += 1.0
 
-    def fuse(self, runs: IntArray, reps: list[Report]) -> FloatArray:
-        """Fuse one report in each of ``runs`` (distinct); returns gamma1 (NaN: not PSDA)."""
-        sites = np.array([rep.site for rep in reps], dtype=np.int64)
-        labels = np.array([rep.label for rep in reps], dtype=np.int64)
+    def fuse(self, runs: IntArray, sites: IntArray, labels: IntArray) -> FloatArray:
+        """Fuse one report (site, label) in each of ``runs`` (distinct); returns gamma1 (NaN
+        unless the rule is PSDA), as ``Agent.report`` does run by run."""
         fusion = self.fusion
         n = runs.shape[0]
         fp = fusion.fp_rate if isinstance(fusion, PSDA) else 0.0
@@ -569,17 +571,23 @@ class _Lockstep:
         return gamma1
 
     # ---------------------------------------------------------------------------- run
-    def run(self, rows: list[list[tuple[Any, ...]]]) -> list[pd.DataFrame]:
+    def run(self) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        """All steps; per run the steps table and the report columns of this agent."""
         horizon, n_runs = self.horizon, self.n_runs
         channel, name = self.channel, self.spec.name
         arms = np.empty((n_runs, horizon), dtype=np.int64)
         labels = np.empty((n_runs, horizon), dtype=np.int64)
         seconds = np.empty(horizon)
         u_outcome = np.stack([w.u_outcome for w in self.worlds])  # (R, T+1)
-        visits: list[dict[int, int]] = [{} for _ in range(n_runs)]
-        pending: list[dict[int, list[Report]]] = [{} for _ in range(n_runs)]
         downlinks = self.worlds[0].downlinks
         runs = self.runs
+        n_each = channel.reports_per_visit
+        if self.fuses and downlinks:
+            rep_label = np.stack([w.report_label for w in self.worlds])  # (R, T+1, K, R_v)
+            rep_correct = np.stack([w.report_correct for w in self.worlds])
+        # reports due at a step: (step_ref (n,), sites (R, n), labels (R, n), correct (R, n))
+        pending: dict[int, tuple[IntArray, IntArray, IntArray, np.ndarray]] = {}
+        fused: list[tuple[int, IntArray, IntArray, IntArray, np.ndarray, FloatArray]] = []
         for t in range(1, horizon + 1):
             tic = time.perf_counter()
             sites = self.decide(t)
@@ -592,42 +600,63 @@ class _Lockstep:
             arms[:, t - 1], labels[:, t - 1] = sites, lab
             if not self.fuses:  # reports would be drawn and ignored: nothing to do
                 continue
-            for r in range(n_runs):
-                visits[r][t] = int(sites[r])
-            if t in downlinks:
-                for r, w in enumerate(self.worlds):
-                    for rep in make_reports(channel, w.sites, w.noise, visits[r], t):
-                        pending[r].setdefault(rep.step_arrive, []).append(rep)
-            due = [p.pop(t, []) for p in pending]
-            for j in range(max((len(d) for d in due), default=0)):
-                idx = np.array([r for r in range(n_runs) if len(due[r]) > j], dtype=np.int64)
-                reps = [due[r][j] for r in idx]
-                gamma1 = self.fuse(idx, reps)
-                for r, rep, g in zip(idx, reps, gamma1, strict=True):
-                    rows[r].append(
-                        (name, rep.site, rep.step_ref, rep.step_arrive, rep.label, rep.correct,
-                         float(g), rep.reporter, rep.negative, np.nan)
-                    )  # fmt: skip
-        frames = []
+            arrive = t + channel.report_delay
+            if t in downlinks and arrive <= horizon:  # make_reports' targets, in its order
+                if channel.report_on == "visited":
+                    steps = np.arange(t - channel.downlink_interval + 1, t + 1)
+                    where = arms[:, steps - 1]
+                else:
+                    steps = np.full(self.n_sites, t)
+                    where = np.broadcast_to(np.arange(self.n_sites), (n_runs, self.n_sites))
+                steps = np.repeat(steps, n_each)
+                where = np.repeat(where, n_each, axis=1)
+                j = np.tile(np.arange(n_each), where.shape[1] // n_each)
+                pick = (runs[:, None], steps[None, :], where, j[None, :])
+                pending[arrive] = (steps, where, rep_label[pick], rep_correct[pick])
+            due = pending.pop(t, None)
+            if due is None:
+                continue
+            step_ref, where, rep_lab, correct = due
+            gamma1 = np.empty(where.shape)
+            for i in range(where.shape[1]):  # one report of every run at a time, in order
+                gamma1[:, i] = self.fuse(runs, where[:, i], rep_lab[:, i])
+            fused.append((t, step_ref, where, rep_lab, correct, gamma1))
+        frames, columns = [], []
+        t_col = np.arange(1, horizon + 1, dtype=np.int64)
         for r, w in enumerate(self.worlds):
             timeline = w.timeline
             psi_t = timeline.psi()
             frames.append(
-                pd.DataFrame(
-                    {
-                        "agent": name,
-                        "t": np.arange(1, horizon + 1, dtype=np.int64),
-                        "arm": arms[r],
-                        "label": labels[r],
-                        "reward": (labels[r] == timeline.preferred[1:]).astype(np.int64),
-                        "regret": np.cumsum(
-                            psi_t[1:].max(axis=1) - psi_t[np.arange(1, horizon + 1), arms[r]]
-                        ),
-                        "decision_seconds": seconds,
-                    }
-                )
+                {
+                    "agent": np.full(horizon, name, dtype=object),
+                    "t": t_col,
+                    "arm": arms[r],
+                    "label": labels[r],
+                    "reward": (labels[r] == timeline.preferred[1:]).astype(np.int64),
+                    "regret": np.cumsum(psi_t[1:].max(axis=1) - psi_t[t_col, arms[r]]),
+                    "decision_seconds": seconds,
+                }
             )
-        return frames
+            n = sum(f[1].shape[0] for f in fused)
+            columns.append(
+                {
+                    "agent": np.full(n, name, dtype=object),
+                    "site": _cat([f[2][r] for f in fused]),
+                    "step_ref": _cat([f[1] for f in fused]),
+                    "step_arrive": _cat([np.full(f[1].shape[0], f[0]) for f in fused]),
+                    "label": _cat([f[3][r] for f in fused]),
+                    "correct": _cat([f[4][r] for f in fused], np.bool_),
+                    "gamma1": _cat([f[5][r] for f in fused], np.float64),
+                    "reporter": np.full(n, "", dtype=object),
+                    "negative": np.zeros(n, dtype=np.bool_),
+                    "learned_fp": np.full(n, np.nan),
+                }
+            )
+        return frames, columns
+
+
+def _cat(parts: list[np.ndarray], dtype: Any = np.int64) -> np.ndarray:
+    return np.concatenate(parts).astype(dtype) if parts else np.empty(0, dtype=dtype)
 
 
 def _psda_combine(
