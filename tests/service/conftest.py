@@ -8,7 +8,9 @@ directory it owns. Where PostgreSQL is missing the PostgreSQL cases are skipped,
 
 from __future__ import annotations
 
+import contextlib
 import glob
+import io
 import os
 import shutil
 import signal
@@ -25,6 +27,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from oacmab.service.__main__ import main
 from oacmab.service.mission import load_mission
 from oacmab.service.store import Store
 
@@ -213,3 +216,18 @@ def live(mission: Mission, tmp_path: Path) -> Iterator[tuple[LiveServer, Mission
         yield server, mission
     finally:
         server.stop()
+
+
+@dataclass
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def cli(*args: str) -> Result:
+    """``oacmab ARGS`` in this process (the parser of :func:`oacmab.service.commands.register`)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(args))
+    return Result(code, out.getvalue(), err.getvalue())

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -21,13 +19,7 @@ from oacmab.service.mission import parse_mission
 from oacmab.service.models import Base
 from oacmab.service.store import Store, hash_token
 
-from .conftest import EXAMPLE, Mission
-
-
-def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "oacmab.service", *args], capture_output=True, text=True, timeout=300
-    )
+from .conftest import EXAMPLE, Mission, cli
 
 
 def test_create_token_replay_export(db_url: str, tmp_path: Path) -> None:

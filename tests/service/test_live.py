@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -19,15 +17,9 @@ from oacmab.sim.scenario import Scenario
 from oacmab.sim.simulate import simulate
 from oacmab.sim.specs import AgentSpec, ChannelSpec
 
-from .conftest import LiveServer, Mission
+from .conftest import LiveServer, Mission, cli
 
 CLIENTS, PER_CLIENT = 16, 50
-
-
-def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "oacmab.service", *args], capture_output=True, text=True, timeout=300
-    )
 
 
 def send_reports(
@@ -179,15 +171,14 @@ def test_mission_simulate_equals_simulate(live: tuple[LiveServer, Mission], tmp_
 
 
 @pytest.mark.parametrize("bad", [["--horizon", "0"], ["--fp-rate", "2"]])
-def test_simulate_bad_arguments(live: tuple[LiveServer, Mission], bad: list[str]) -> None:
-    server, m = live
+def test_simulate_bad_arguments(bad: list[str]) -> None:
     run = cli(
         "mission",
         "simulate",
         "--url",
-        server.url,
+        "http://127.0.0.1:9",
         "--mission",
-        m.name,
+        "m",
         "--robot-token",
         "x",
         "--scientist-token",

@@ -80,6 +80,7 @@ def create_app(store: Store) -> FastAPI:
     static = files("oacmab.service") / "static"
     app.mount("/static", StaticFiles(directory=str(static)), name="static")
     page = (files("oacmab.service") / "templates" / "index.html").read_text(encoding="utf-8")
+    psi_cache: dict[int, tuple[int, tuple[Any, Any, Any]]] = {}
 
     @app.exception_handler(ApiError)
     async def _api_error(_req: Request, exc: ApiError) -> JSONResponse:
@@ -273,9 +274,13 @@ def create_app(store: Store) -> FastAPI:
         beliefs, ctx, fp, version, visits, reps, scores, last = await run_in_threadpool(
             store.read, info, snap
         )
-        mean, low, high = await run_in_threadpool(
-            psi_summary, beliefs, ctx, fp, info.spec.seed, version
-        )
+        cached = psi_cache.get(info.id)
+        if cached is None or cached[0] != version:  # the same state gives the same numbers
+            summary = await run_in_threadpool(
+                psi_summary, beliefs, ctx, fp, info.spec.seed, version
+            )
+            cached = psi_cache[info.id] = (version, summary)
+        mean, low, high = cached[1]
         return [
             {
                 "site": k,
