@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
 
+from oacmab.errors import UserError
 from oacmab.service.app import MAX_BODY, create_app
 from oacmab.service.engine import supports_negative
+from oacmab.service.mission import load_mission
 from oacmab.service.replay import replay
 from oacmab.service.store import Store
 
-from .conftest import Mission
+from .conftest import EXAMPLE, Mission
 
 _keys = itertools.count()
 
@@ -239,3 +242,32 @@ def test_negative_reports(client: tuple[TestClient, Mission, Store]) -> None:
         c, "POST", f"/api/missions/{m.name}/reports", m.tokens["scientist"], {"site": 1, "label": 2}
     )
     assert replay(store, m.name).ok
+
+
+def test_reporters_are_the_token_users(db_url: str, tmp_path: Path) -> None:
+    """A mission that declares its scientists: each report is fused with its sender's FP."""
+    text = EXAMPLE.read_text() + (
+        '\n[reporters.ana]\nname = "learned"\n\n[reporters.bob]\nname = "given"\n'
+        "params = { fp_rate = 0.1 }\n"
+    )
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    store = Store(db_url)
+    spec = load_mission(path)
+    store.create_mission(spec)
+    ana = store.create_token(spec.name, "scientist", "ana")
+    bob = store.create_token(spec.name, "scientist", "bob")
+    with pytest.raises(UserError, match="declares the reporters ana, bob"):
+        store.create_token(spec.name, "scientist", "carl")
+    viewer = store.create_token(spec.name, "viewer", "v")
+    base = f"/api/missions/{spec.name}"
+    with TestClient(create_app(store)) as c:
+        _, before = call(c, "GET", base, viewer)
+        for i in range(4):
+            assert call(c, "POST", base + "/reports", ana, {"site": i % 5, "label": 0})[0] == 201
+        assert call(c, "POST", base + "/reports", bob, {"site": 0, "label": 1})[0] == 201
+        _, after = call(c, "GET", base, viewer)
+    assert after["reporters"]["bob"] == before["reporters"]["bob"] == 0.1
+    assert after["reporters"]["ana"] != before["reporters"]["ana"]  # learned from gamma1
+    assert replay(store, spec.name).ok
+    store.close()

@@ -174,6 +174,11 @@ def create_app(store: Store) -> FastAPI:
         info, _ = principal(request, name, _READ)
         n_events, n_decisions, _chain = await run_in_threadpool(store.counters, info)
         spec = info.spec
+        reporters: dict[str, float] = {}
+        if spec.reporters:  # the FP that PSDA assumes for each reporter's next report
+            reporters = await run_in_threadpool(
+                store.read, info, lambda st: dict(st.agent.reporter_fp_rates())
+            )
         return {
             "name": spec.name,
             "labels": spec.labels,
@@ -186,6 +191,7 @@ def create_app(store: Store) -> FastAPI:
             "policy": spec.policy.name,
             "fusion": spec.fusion.name,
             "fp_rate": spec.fusion.fp_rate,
+            "reporters": reporters,
         }
 
     @app.post("/api/missions/{name}/decisions", status_code=200)
@@ -241,7 +247,7 @@ def create_app(store: Store) -> FastAPI:
             )
 
         def fn(state: MissionState) -> Applied:
-            gamma1, digest = state.report(rep.site, rep.label, rep.negative)
+            gamma1, digest = state.report(rep.site, rep.label, rep.negative, p.user)
             return Applied(
                 "report",
                 rep.site,

@@ -38,6 +38,20 @@ def make_policy(spec: MissionSpec) -> Any:
     return agent_mod.POLICIES[spec.policy.name](**spec.policy.params)
 
 
+def make_reporters(spec: MissionSpec, only: str | None = None) -> dict[str, Any]:
+    """The declared reporters (token users) as the library's reporter components."""
+    if not spec.reporters:
+        return {}
+    if not hasattr(Agent, "decide"):
+        raise ValueError("this version of the library has no reporters")
+    fusion_mod: Any = importlib.import_module("oacmab.fusion")
+    return {
+        user: fusion_mod.REPORTERS.create(r.name, **r.params)
+        for user, r in spec.reporters.items()
+        if only is None or user == only
+    }
+
+
 def build_agent(spec: MissionSpec) -> Agent:
     """The library agent of a mission, with every site at its prior.
 
@@ -51,17 +65,23 @@ def build_agent(spec: MissionSpec) -> Agent:
         reduction_mod: Any = importlib.import_module("oacmab.reduction")
         settings: Any = importlib.import_module("oacmab.agent.settings")
         fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
-        return Agent(
-            contexts,
-            spec.n_labels,
-            spec.preferred_index,
-            policy=make_policy(spec),
-            fusion=fusion_mod.FUSIONS.create(spec.fusion.name, **fusion_params),
-            reducer=reduction_mod.REDUCERS.create(
-                spec.reduction.name, max_components=spec.reduction.max_components
+        extra: dict[str, Any] = {"reporters": make_reporters(spec)} if spec.reporters else {}
+        make_new: Any = Agent
+        return cast(
+            Agent,
+            make_new(
+                contexts,
+                spec.n_labels,
+                spec.preferred_index,
+                policy=make_policy(spec),
+                fusion=fusion_mod.FUSIONS.create(spec.fusion.name, **fusion_params),
+                reducer=reduction_mod.REDUCERS.create(
+                    spec.reduction.name, max_components=spec.reduction.max_components
+                ),
+                prior=settings.IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
+                preference=settings.Preference(epsilon=spec.preference_epsilon),
+                **extra,
             ),
-            prior=settings.IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
-            preference=settings.Preference(epsilon=spec.preference_epsilon),
         )
     agent_mod: Any = importlib.import_module("oacmab.agent")
     policy = make_policy(spec)
@@ -214,18 +234,27 @@ class MissionState:
         self.visits[site] += 1
         return self._advance(self._site_digest(site))
 
-    def report(self, site: int, label: int, negative: bool = False) -> tuple[float | None, str]:
-        """Fuse a scientist's report ("site shows label", or with ``negative`` "does not")."""
-        if negative:
-            result = self.agent.report(site, label, negative=True)  # type: ignore[call-arg, unused-ignore]
-        else:
-            result = self.agent.report(site, label)
+    def report(
+        self, site: int, label: int, negative: bool = False, user: str | None = None
+    ) -> tuple[float | None, str]:
+        """Fuse a scientist's report ("site shows label", or with ``negative`` "does not");
+        ``user`` is passed as the reporter when the mission declares reporters."""
+        kwargs: dict[str, Any] = {"negative": True} if negative else {}
+        if self.spec.reporters:
+            kwargs["reporter"] = user
+        report: Any = self.agent.report
+        result = report(site, label, **kwargs)
         gamma1 = gamma1_of(result)
         self.reports[site] += 1
         return gamma1, self._advance(_digest(gamma1, self._site_digest(site)))
 
     def apply(
-        self, kind: str, site: int, label: int | None, negative: bool = False
+        self,
+        kind: str,
+        site: int,
+        label: int | None,
+        negative: bool = False,
+        user: str | None = None,
     ) -> tuple[Any, str]:
         """Apply a stored event; returns (its result, its digest)."""
         if kind == "decision":
@@ -236,7 +265,7 @@ class MissionState:
             return None, self.observe(site, label)
         if kind == "report":
             assert label is not None
-            return self.report(site, label, negative)
+            return self.report(site, label, negative, user)
         raise ValueError(f"unknown event kind {kind!r}")
 
 

@@ -28,6 +28,10 @@ Example (``examples/mission.toml``)::
     name = "runnalls"                  # runnalls, salmond
     max_components = 10
 
+    [reporters.ana]                    # optional: the scientists (token users) as reporters,
+    name = "learned"                   # each with a given FP ("given", params.fp_rate) or
+                                       # one learned online ("learned", params a, b, quantile)
+
 Every field is validated once, here; a mistake raises :class:`~oacmab.errors.ConfigError`
 naming the field (``sites[2].x: ...``).
 """
@@ -78,6 +82,11 @@ class ReductionSection(_Strict):
     max_components: int = Field(default=10, ge=1, le=100)
 
 
+class ReporterSection(_Strict):
+    name: Literal["given", "learned"] = "given"
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
 class MissionSpec(_Strict):
     """A validated mission (what the database stores, as JSON)."""
 
@@ -92,6 +101,7 @@ class MissionSpec(_Strict):
     fusion: FusionSection = Field(default_factory=FusionSection)
     reduction: ReductionSection = Field(default_factory=ReductionSection)
     preference_epsilon: float = Field(default=0.01, gt=0, lt=1)
+    reporters: dict[str, ReporterSection] = Field(default_factory=dict)
 
     @field_validator("labels")
     @classmethod
@@ -173,12 +183,17 @@ def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
         where = f"{_field(loc)}: " if loc else ""  # a model check names its field itself
         raise ConfigError(f"{source}: {where}{msg}") from None
     # the policy's own parameters are checked by the library's policy component
-    from .engine import make_policy
+    from .engine import make_policy, make_reporters
 
     try:
         make_policy(spec)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: policy.params: {exc}") from None
+    for user in spec.reporters:
+        try:
+            make_reporters(spec, only=user)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: reporters.{user}: {exc}") from None
     return spec
 
 

@@ -30,7 +30,7 @@ def replay(store: Store, name: str) -> ReplayResult:
     state = MissionState.initial(info.spec)
     events = store.events(info, 0, limit=10**9)
     for ev in events:
-        result, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative)
+        result, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative, ev.user)
         where = f"event {ev.seq} ({ev.kind})"
         if ev.seq != state.n_events:
             return ReplayResult(False, state.n_events, f"{where}: gap in the log")

@@ -136,6 +136,9 @@ class Store:
         if not user or len(user) > 64:
             raise UserError("--user must be a name of 1 to 64 characters")
         info = self.require_mission(mission)
+        if role == "scientist" and info.spec.reporters and user not in info.spec.reporters:
+            names = ", ".join(sorted(info.spec.reporters))
+            raise UserError(f"--user {user!r}: mission {mission!r} declares the reporters {names}")
         token = secrets.token_urlsafe(32)
         with Session(self.write_engine) as s, s.begin():
             s.add(
@@ -183,7 +186,7 @@ class Store:
                 .order_by(Event.seq)
             ).all()
             for ev in rows:
-                _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative)
+                _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative, ev.user)
                 if digest != ev.digest or state.n_events != ev.seq:
                     self._states.pop(m.id, None)
                     raise DivergedError(f"event {ev.seq} of mission {m.name!r} does not replay")
