@@ -215,6 +215,8 @@ class Store:
         with self._lock(info.id):
             try:
                 return self._write(info, principal, key, request_hash, apply, status)
+            except Conflict:  # found before anything was applied: the state is intact
+                raise
             except BaseException:
                 self._states.pop(info.id, None)
                 raise
