@@ -32,6 +32,7 @@ from oacmab.fusion import FUSIONS, PSDA, NaiveFusion
 from oacmab.policy import POLICIES, UCB1, ActiveInference
 from oacmab.reduction import REDUCERS, Salmond
 from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
+from oacmab.sim.specs import ReporterSpec
 from sweep_helpers import REPO, tiny_config, to_toml
 
 
@@ -64,7 +65,11 @@ def test_every_registered_component_has_a_section_of_its_parameters(
 
 
 def test_channel_and_scenario_sections_are_the_specs_parameters() -> None:
-    assert ChannelSection().model_dump() == _declared(ChannelSpec)
+    dumped = ChannelSection().model_dump()
+    declared = _declared(ChannelSpec)
+    assert {k: dumped[k] for k in declared} == declared
+    # the one non-scalar field, a table array of ReporterSpec components, defaults to none
+    assert set(dumped) - set(declared) == {"reporters"} and dumped["reporters"] == []
     scen = ScenarioSection(n_sites=5, n_context=3, n_labels=4)
     spec = {k: v for k, v in _declared(ScenarioSpec).items() if v is not None}
     assert {k: getattr(scen, k) for k in spec} == spec
@@ -238,7 +243,8 @@ def test_every_field_is_documented() -> None:
     )
     plain = [ExperimentConfig, BeliefSection, ChannelSection, ScenarioSection]
     n_fields = sum(len(m.model_fields) for m in plain) - 6  # the six sub-tables themselves
-    assert len(rows) == n_fields + n_components
+    reporter_fields = len(_declared(ReporterSpec)) - 1  # [[channel.reporters]] replaces its row
+    assert len(rows) == n_fields + n_components + reporter_fields
     for _key, _kind, _default, desc in rows:
         assert desc
     help_text = " ".join(fields_help().split())
