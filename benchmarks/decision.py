@@ -7,7 +7,12 @@ FP = 0.2), reduced by Runnalls to 10 mixands whenever it exceeds 10.
 
 Timed: the batched ``expected_free_energy(beliefs, xs, preference)`` (one call for all K arms)
 versus ``oacmab.reference.efe_loop`` called per arm (theta-space Laplace by scipy, plain loops),
-both on one thread in the same process. Both must give the same EFEs (1e-6 relative).
+both on one thread in the same process. Both must give the same EFEs (1e-9 relative).
+
+Each repetition is timed twice: wall clock (``time.perf_counter``) and the CPU time of this
+thread (``time.thread_time``). On a shared machine the wall clock also counts the time other
+processes hold the CPU, so the targets are checked on the CPU time (the same clock for both
+implementations); the wall-clock figures are printed beside them.
 
 Usage: python benchmarks/decision.py [--repeats 50] [--loop-repeats 3] [--json PATH]
 """
@@ -42,9 +47,9 @@ from oacmab.reference import efe_loop  # noqa: E402
 
 K, C, F, M = 15, 3, 12, 10
 FP_RATE = 0.2
-TARGET_MS = 10.0
-TARGET_SPEEDUP = 250.0
-RTOL = 1e-6
+TARGET_MS = 2.0
+TARGET_SPEEDUP = 3000.0
+RTOL = 1e-9
 
 
 def thread_limiter() -> tuple[Any, str]:
@@ -87,25 +92,38 @@ def build_problem(seed: int) -> tuple[list[GaussianMixture], np.ndarray, np.ndar
     return beliefs, xs, preference_vector(F, 0)
 
 
+def _timed(fn: Any) -> tuple[Any, float, float]:
+    """``fn()`` with its wall-clock and thread CPU seconds."""
+    wall, cpu = time.perf_counter(), time.thread_time()
+    out = fn()
+    return out, time.perf_counter() - wall, time.thread_time() - cpu
+
+
 def time_fast(beliefs: list[GaussianMixture], xs: np.ndarray, pref: np.ndarray, repeats: int):
     expected_free_energy(beliefs, xs, pref)  # warm-up (JIT compilation, caches)
-    times = []
+    walls, cpus = [], []
+    efe = None
     for _ in range(repeats):
-        start = time.perf_counter()
-        efe = expected_free_energy(beliefs, xs, pref)
-        times.append(time.perf_counter() - start)
-    return np.asarray(efe), times
+        efe, wall, cpu = _timed(lambda: expected_free_energy(beliefs, xs, pref))
+        walls.append(wall)
+        cpus.append(cpu)
+    return np.asarray(efe), walls, cpus
 
 
 def time_loop(beliefs: list[GaussianMixture], xs: np.ndarray, pref: np.ndarray, repeats: int):
-    times = []
-    efe = np.empty(len(beliefs))
-    for _ in range(repeats):
-        start = time.perf_counter()
+    def loop() -> np.ndarray:
+        efe = np.empty(len(beliefs))
         for k, (belief, x) in enumerate(zip(beliefs, xs, strict=True)):
             efe[k] = efe_loop(belief.weights, belief.means, belief.covs, x, pref)
-        times.append(time.perf_counter() - start)
-    return efe, times
+        return efe
+
+    walls, cpus = [], []
+    efe = None
+    for _ in range(repeats):
+        efe, wall, cpu = _timed(loop)
+        walls.append(wall)
+        cpus.append(cpu)
+    return np.asarray(efe), walls, cpus
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,39 +139,46 @@ def main(argv: list[str] | None = None) -> int:
     limiter, thread_note = thread_limiter()
     with limiter:
         beliefs, xs, pref = build_problem(args.seed)
-        efe_fast, fast_times = time_fast(beliefs, xs, pref, args.repeats)
-        efe_ref, loop_times = time_loop(beliefs, xs, pref, args.loop_repeats)
+        efe_fast, fast_wall, fast_cpu = time_fast(beliefs, xs, pref, args.repeats)
+        efe_ref, loop_wall, loop_cpu = time_loop(beliefs, xs, pref, args.loop_repeats)
 
-    fast_ms = 1e3 * statistics.median(fast_times)
-    loop_ms = 1e3 * statistics.median(loop_times)
+    def ms(values: list[float]) -> tuple[float, float]:
+        return 1e3 * statistics.median(values), 1e3 * min(values)
+
+    fast_ms, fast_min = ms(fast_cpu)
+    loop_ms, loop_min = ms(loop_cpu)
+    fast_wall_ms, _ = ms(fast_wall)
+    loop_wall_ms, _ = ms(loop_wall)
     speedup = loop_ms / fast_ms
+    speedup_wall = loop_wall_ms / fast_wall_ms
     max_rel = float(np.max(np.abs(efe_fast - efe_ref) / np.abs(efe_ref)))
     same = bool(np.allclose(efe_fast, efe_ref, rtol=RTOL, atol=0.0))
     same_choice = int(np.argmin(efe_fast)) == int(np.argmin(efe_ref))
 
     print(f"# One decision: K={K} arms, C={C}, F={F} (d={C * F}), M={M} mixands per arm")
     print(f"{K * F * M} Laplace solves per decision; one thread ({thread_note})\n")
-    print("| implementation | runs | median [ms] | min [ms] |")
-    print("|---|---:|---:|---:|")
+    print("| implementation | runs | median CPU [ms] | min CPU [ms] | median wall [ms] |")
+    print("|---|---:|---:|---:|---:|")
     print(
-        f"| expected_free_energy (batched) | {args.repeats} | {fast_ms:.3f} | "
-        f"{1e3 * min(fast_times):.3f} |"
+        f"| expected_free_energy (batched) | {args.repeats} | {fast_ms:.3f} | {fast_min:.3f} | "
+        f"{fast_wall_ms:.3f} |"
     )
     print(
-        f"| reference efe_loop (per arm) | {args.loop_repeats} | {loop_ms:.1f} | "
-        f"{1e3 * min(loop_times):.1f} |"
+        f"| reference efe_loop (per arm) | {args.loop_repeats} | {loop_ms:.1f} | {loop_min:.1f} | "
+        f"{loop_wall_ms:.1f} |"
     )
     print()
     print("| check | value | target | ok |")
     print("|---|---:|---:|:-:|")
     print(
-        f"| fast median | {fast_ms:.3f} ms | <= {TARGET_MS:g} ms | "
+        f"| fast median (CPU) | {fast_ms:.3f} ms | <= {TARGET_MS:g} ms | "
         f"{'yes' if fast_ms <= TARGET_MS else 'NO'} |"
     )
     print(
-        f"| speed-up | {speedup:.0f}x | >= {TARGET_SPEEDUP:g}x | "
+        f"| speed-up (CPU) | {speedup:.0f}x | >= {TARGET_SPEEDUP:g}x | "
         f"{'yes' if speedup >= TARGET_SPEEDUP else 'NO'} |"
     )
+    print(f"| speed-up (wall clock) | {speedup_wall:.0f}x | | |")
     print(
         f"| max relative EFE difference | {max_rel:.2e} | <= {RTOL:g} | {'yes' if same else 'NO'} |"
     )
@@ -170,10 +195,13 @@ def main(argv: list[str] | None = None) -> int:
             "M": M,
             "seed": args.seed,
             "fast_ms_median": fast_ms,
-            "fast_ms_all": [1e3 * t for t in fast_times],
+            "fast_cpu_ms_all": [1e3 * t for t in fast_cpu],
+            "fast_wall_ms_all": [1e3 * t for t in fast_wall],
             "loop_ms_median": loop_ms,
-            "loop_ms_all": [1e3 * t for t in loop_times],
+            "loop_cpu_ms_all": [1e3 * t for t in loop_cpu],
+            "loop_wall_ms_all": [1e3 * t for t in loop_wall],
             "speedup": speedup,
+            "speedup_wall": speedup_wall,
             "max_relative_difference": max_rel,
             "same_efe": same,
             "efe_fast": efe_fast.tolist(),

@@ -24,7 +24,8 @@ def test_matches_theta_space_reference(n_context: int, n_labels: int, kind: str)
         cov = random_spd(rng, d, scale=float(np.exp(rng.uniform(np.log(0.05), np.log(3.0)))))
         x = random_context(rng, n_context, kind)
         label = int(rng.integers(n_labels))
-        post_mean, post_cov, log_c = laplace_update(mean, cov, x, label)
+        res = laplace_update(mean, cov, x, label)
+        post_mean, post_cov, log_c = res.mean, res.cov, res.log_evidence
         ref_mean, ref_cov, ref_log_c = laplace_theta(mean, cov, x, label)
         assert post_mean.shape == (d,)
         assert post_cov.shape == (d, d)
@@ -42,7 +43,8 @@ def test_zero_context_returns_prior_and_uniform_evidence() -> None:
         mean = rng.normal(size=d)
         cov = random_spd(rng, d)
         for label in range(n_labels):
-            post_mean, post_cov, log_c = laplace_update(mean, cov, np.zeros(n_context), label)
+            res = laplace_update(mean, cov, np.zeros(n_context), label)
+            post_mean, post_cov, log_c = res.mean, res.cov, res.log_evidence
             np.testing.assert_allclose(post_mean, mean, rtol=0, atol=1e-14)
             np.testing.assert_allclose(post_cov, cov, rtol=1e-14, atol=1e-14)
             np.testing.assert_allclose(np.exp(log_c), 1.0 / n_labels, rtol=1e-14)
@@ -57,7 +59,7 @@ def test_evidences_over_labels_are_a_sensible_distribution() -> None:
     mean = 0.5 + rng.normal(size=d)
     cov = random_spd(rng, d, 1e-4)
     x = random_context(rng, n_context)
-    evidences = np.exp([laplace_update(mean, cov, x, f)[2] for f in range(n_labels)])
+    evidences = np.exp([laplace_update(mean, cov, x, f).log_evidence for f in range(n_labels)])
     logits = mean.reshape(n_context, n_labels).T @ x
     softmax = np.exp(logits - logits.max())
     softmax /= softmax.sum()
@@ -75,25 +77,27 @@ def test_broadcasting_equals_per_item_calls(seed: int) -> None:
     xs[1, 0] = 0.0  # one degenerate context inside the batch
     labels = rng.integers(0, n_labels, size=(1, 4))
 
-    post_means, post_covs, log_c = laplace_update(means, covs, xs, labels)
+    res = laplace_update(means, covs, xs, labels)
+    post_means, post_covs, log_c = res.mean, res.cov, res.log_evidence
     assert post_means.shape == (3, 4, d)
     assert post_covs.shape == (3, 4, d, d)
     assert np.shape(log_c) == (3, 4)
     for k, u in itertools.product(range(3), range(4)):
         one = laplace_update(means[k, u], covs[k, u], xs[k, 0], int(labels[0, u]))
-        np.testing.assert_allclose(post_means[k, u], one[0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(post_covs[k, u], one[1], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(log_c[k, u], one[2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_means[k, u], one.mean, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_covs[k, u], one.cov, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(log_c[k, u], one.log_evidence, rtol=1e-12, atol=1e-12)
 
     # one prior, many contexts, a scalar label
     xs_flat = xs[:, 0, :]
-    post_means, post_covs, log_c = laplace_update(means[0, 0], covs[0, 0], xs_flat, 1)
+    res = laplace_update(means[0, 0], covs[0, 0], xs_flat, 1)
+    post_means, post_covs, log_c = res.mean, res.cov, res.log_evidence
     assert post_means.shape == (3, d)
     for k in range(3):
         one = laplace_update(means[0, 0], covs[0, 0], xs_flat[k], 1)
-        np.testing.assert_allclose(post_means[k], one[0], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(post_covs[k], one[1], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(log_c[k], one[2], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_means[k], one.mean, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(post_covs[k], one.cov, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(log_c[k], one.log_evidence, rtol=1e-12, atol=1e-12)
 
 
 def test_does_not_mutate_inputs() -> None:
@@ -126,7 +130,8 @@ def _whitened_errors(seed: int) -> np.ndarray:
     errors = []
     for scale in SCALES:
         cov = scale * shape
-        lap_mean, lap_cov, lap_log_c = laplace_update(mean, cov, x, label)
+        lap = laplace_update(mean, cov, x, label)
+        lap_mean, lap_cov, lap_log_c = lap.mean, lap.cov, lap.log_evidence
         qmc_mean, qmc_cov, qmc_log_c = exact_posterior_moments_qmc(
             mean, cov, x, label, 2**15, seed=seed
         )
@@ -210,7 +215,7 @@ def test_newton_converges_on_ill_conditioned_logit_priors(log10_min_eig: float) 
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             sol = solve_logits(m0, s0, np.zeros(n_prior, bool), index, labels)
-        assert np.all(sol.iterations > 0)
+        assert np.all(sol.success) and np.all(sol.iterations > 0)
         assert np.all(np.isfinite(sol.log_evidence)) and np.all(np.isfinite(sol.kl))
         if tol is None:
             continue  # cond up to 1e13: convergence and finiteness only
@@ -242,7 +247,7 @@ def test_newton_does_not_oscillate_on_a_broad_prior() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sol = solve_logits(m0[None], s0[None], np.zeros(1, bool), np.zeros(1, int), np.array([2]))
-    assert sol.iterations[0] <= 10
+    assert sol.success[0] and sol.iterations[0] <= 10
     z = sol.z[0]
     grad = softmax(z)
     grad[2] -= 1.0

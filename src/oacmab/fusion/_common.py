@@ -7,14 +7,8 @@ from typing import Any
 import numpy as np
 
 from .._validate import FloatArray, as_float_array, check_labels, n_labels_of
-from ..mixture import GaussianMixture
-from ..update.laplace import _laplace_flat
-
-
-def check_mixture(mixture: Any, name: str = "mixture") -> GaussianMixture:
-    if not isinstance(mixture, GaussianMixture):
-        raise TypeError(f"{name} must be a GaussianMixture, got {type(mixture).__name__}")
-    return mixture
+from ..mixture import GaussianMixture, check_mixture
+from ..update.laplace import laplace_batch
 
 
 def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
@@ -31,13 +25,14 @@ def mixand_posteriors(
     Returns post_means (M, d), post_covs (M, d, d), log_evidence (M,) = ``log C_u``.
     """
     m = mixture.n_components
-    return _laplace_flat(
+    res = laplace_batch(
         np.asarray(mixture.means),
         np.asarray(mixture.covs),
         x,
         np.full(m, label, dtype=np.int64),
         n_labels,
     )
+    return res.mean, res.cov, res.log_evidence
 
 
 def validated(mixture: Any, x: Any, label: Any) -> tuple[GaussianMixture, FloatArray, int, int]:

@@ -32,7 +32,7 @@ from .._validate import (
     n_labels_of,
 )
 from ..mixture import GaussianMixture
-from ..update.laplace import logit_prior, solve_logits
+from ..update.laplace import logit_prior, solve_outcomes
 
 Method = Literal["laplace", "monte_carlo"]
 
@@ -128,6 +128,31 @@ def _validate(
     return mix_list, ctx, pref, single
 
 
+def mixand_outcome_terms(
+    mixtures: Sequence[GaussianMixture], xs: FloatArray, n_labels: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    r"""Per arm, mixand and outcome: log weights (K, M), :math:`\log\mathcal{C}_u(o)` and
+    :math:`\mathrm{KL}_u(o)` (K, M, F), padded to M = max M_k (pads: log weight -inf, 0, 0).
+
+    K mixtures (same d), xs (K, C); K * sum_k M_k Laplace solves in one compiled call.
+    """
+    n_mix = np.array([m.n_components for m in mixtures])
+    k, m_max = len(mixtures), int(n_mix.max())
+    rows_log_c, rows_kl = solve_outcomes(
+        [m.means for m in mixtures], [m.covs for m in mixtures], xs, n_labels
+    )
+    arm = np.repeat(np.arange(k), n_mix)
+    pos = np.arange(arm.shape[0]) - np.repeat(np.cumsum(n_mix) - n_mix, n_mix)
+    log_w = np.full((k, m_max), -np.inf)
+    log_c = np.zeros((k, m_max, n_labels))
+    kl = np.zeros((k, m_max, n_labels))
+    with np.errstate(divide="ignore"):
+        log_w[arm, pos] = np.log(np.concatenate([m.weights for m in mixtures]))
+    log_c[arm, pos] = rows_log_c
+    kl[arm, pos] = rows_kl
+    return log_w, log_c, kl
+
+
 def efe_terms_laplace(
     mixtures: Sequence[GaussianMixture],
     xs: FloatArray,
@@ -135,27 +160,7 @@ def efe_terms_laplace(
     renormalize: bool = False,
 ) -> EFETerms:
     """Unvalidated batched Algorithm 2: K mixtures (same d), xs (K, C), preference (F,)."""
-    n_labels = preference.shape[0]
-    log_w, means, covs = _stack(mixtures)  # (K, M), (K, M, d), (K, M, d, d)
-    k, m = log_w.shape
-    prior = logit_prior(means, covs, xs[:, None, :], n_labels)
-    n_prior = k * m
-    # Problems are ordered (arm, mixand, outcome); mixands of one arm are often close, so
-    # each (k, u, o) solve starts from the mode displacement found for (k, u-1, o).
-    n_prob = n_prior * n_labels
-    mixand = np.repeat(np.tile(np.arange(m), k), n_labels)
-    warm = np.where(mixand > 0, np.arange(n_prob) - n_labels, -1)
-    sol = solve_logits(
-        np.ascontiguousarray(prior.m0).reshape(n_prior, n_labels),
-        np.ascontiguousarray(prior.s0).reshape(n_prior, n_labels, n_labels),
-        np.ascontiguousarray(prior.degenerate).reshape(n_prior),
-        np.repeat(np.arange(n_prior), n_labels),
-        np.tile(np.arange(n_labels), n_prior),
-        want_cov=False,
-        warm_from=warm,
-    )
-    log_c = sol.log_evidence.reshape(k, m, n_labels)
-    kl = sol.kl.reshape(k, m, n_labels)
+    log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, preference.shape[0])
     log_wc = log_w[:, :, None] + log_c  # (K, M, F)
     log_q = logsumexp(log_wc, axis=1)  # (K, F)
     wc = np.exp(log_wc)

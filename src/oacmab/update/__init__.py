@@ -1,5 +1,26 @@
 """Belief updates: the Laplace approximation of softmax likelihoods."""
 
-from .laplace import ConvergenceWarning, LogitPrior, laplace_update, logit_prior
+from ..errors import ConvergenceWarning
+from .laplace import (
+    LogitPrior,
+    LogitSolution,
+    laplace_batch,
+    laplace_update,
+    logit_prior,
+    solve_logits,
+    solve_outcomes,
+)
+from .result import LaplaceResult, LaplaceStatus
 
-__all__ = ["ConvergenceWarning", "LogitPrior", "laplace_update", "logit_prior"]
+__all__ = [
+    "ConvergenceWarning",
+    "LaplaceResult",
+    "LaplaceStatus",
+    "LogitPrior",
+    "LogitSolution",
+    "laplace_batch",
+    "laplace_update",
+    "logit_prior",
+    "solve_logits",
+    "solve_outcomes",
+]

@@ -1,15 +1,29 @@
-"""Compiled damped-Newton kernel for the logit-space Laplace approximation
-(docs/math.md, 'The Newton kernel').
+"""Compiled damped-Newton kernel for the logit-space Laplace approximation (docs/math.md, 1).
 
 For each problem ``b`` with logit prior ``N(m0, S0)`` (``F``-dimensional) and observed label
 ``f``, minimise the strictly convex
 
     g(z) = 0.5 (z - m0)' S0^-1 (z - m0) - z[f] + logsumexp(z)
 
-by Newton's method with Armijo backtracking, starting from ``z = m0``; then return the mode
-``z*``, the Laplace covariance ``Sz = (S0^-1 + diag(p) - p p')^-1``, the log evidence and the
-KL divergence ``KL(N(z*, Sz) || N(m0, S0))``. All matrices are ``F x F`` (``F <= ~50``), so
-hand-written Cholesky factorisations in compiled loops beat LAPACK calls on small batches.
+by Newton's method with Armijo backtracking, from ``z = m0`` or a warm start; then return the
+mode ``z*``, the Laplace covariance ``Sz = (S0^-1 + diag(p) - p p')^-1``, the log evidence and
+``KL(N(z*, Sz) || N(m0, S0))``.
+
+Three phases, each vectorised across problems with the lane helpers of :mod:`._lanes`
+(structure of arrays: a problem is a lane, the last axis of every work array):
+
+1. :func:`_prepare_priors`: Cholesky factor, log-determinant and inverse of every distinct
+   prior ``S0``, shared by all problems that use it (e.g. the F outcomes of one mixand).
+2. :func:`_solve_modes`: Newton iterations, ``L`` problems in flight. A lane works through a
+   chain of problems (each warm-started from the previous one's mode displacement); when a
+   problem ends, its lane takes the next one, so no lane waits for a slow neighbour. One
+   iteration of all lanes is :func:`_direction`, :func:`_full_step_trial`, the per-lane
+   Armijo test (backtracking, rare, lane by lane), :func:`_take_step` and the stopping rules.
+3. :func:`_summaries`: the Hessian at every mode, its log-determinant, the trace term of the
+   KL and, when wanted, ``Sz``.
+
+Each lane performs exactly the scalar operations of a one-problem-at-a-time solve, so results
+do not depend on the number of lanes or on which other problems share the batch.
 """
 
 from __future__ import annotations
@@ -18,6 +32,9 @@ import numpy as np
 from numba import njit
 
 from .._validate import FloatArray, IntArray
+from . import _lanes as ln
+from ._simd import VW, vabs, vload, vsplat, vstore, where_gt
+from .result import LaplaceStatus
 
 # Sufficient-decrease constant of the Armijo test. It must be < 1/2 to let Newton take full
 # steps near the mode; a small one (1e-4) let Newton oscillate between two points for
@@ -30,364 +47,841 @@ _ROUNDING = 16 * 2.220446049250313e-16
 _ROUNDING_STEPS = 4
 #: Relative residual of the optimality condition accepted when Newton runs out of iterations.
 _RESIDUAL = 1e-8
-# Reassociation and contraction (FMA) let the compiler vectorise the small dot products; NaN
-# and inf semantics are kept (no "nnan"/"ninf"), so the positive-definiteness tests still work.
-_FASTMATH = {"nsz", "arcp", "contract", "reassoc"}
+#: Problems in flight at once (rounded up to whole SIMD vectors).
+LANES = 32
+
+_CONVERGED = int(LaplaceStatus.CONVERGED)
+_PRECISION_LIMITED = int(LaplaceStatus.PRECISION_LIMITED)
+_DEGENERATE = int(LaplaceStatus.DEGENERATE)
+_MAX_ITER = int(LaplaceStatus.MAX_ITER)
+_PRIOR_NOT_PD = int(LaplaceStatus.PRIOR_NOT_PD)
+_HESSIAN_NOT_PD = int(LaplaceStatus.HESSIAN_NOT_PD)
+
+# Rows of the Newton lane state. vec (_N_VEC, n, L): vectors per lane; st (_N_ST, L): scalars
+# per lane; cnt (_N_CNT, L): integers per lane.
+_Z, _R, _PR, _E, _ZN, _EN, _GRAD, _DELTA, _U, _P, _EF = range(11)
+_N_VEC = 11
+(_TOT, _LSE, _G0, _QUAD, _DEC, _STEP, _DPR, _DU, _TOTN, _LSEN, _GN, _SLACK, _T, _PREV,
+ _ZMAX, _OK, _TAKE, _NEW) = range(18)  # fmt: skip
+_N_ST = 18
+_PROB, _LAB, _IT, _ROUND = range(4)
+_N_CNT = 4
+
+_JIT = {"cache": True, "error_model": "numpy"}
+_INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _cholesky(a: FloatArray, out: FloatArray, inv_diag: FloatArray) -> bool:  # pragma: no cover
-    """Lower Cholesky factor of ``a`` (lower triangle read) into ``out`` and the reciprocals
-    of its diagonal into ``inv_diag``; False when ``a`` is not positive definite."""
-    n = a.shape[0]
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= out[j, k] * out[j, k]
-        if not s > 0.0:
-            return False
-        d = np.sqrt(s)
-        out[j, j] = d
-        inv = 1.0 / d
-        inv_diag[j] = inv
-        for i in range(j + 1, n):
-            t = a[i, j]
-            for k in range(j):
-                t -= out[i, k] * out[j, k]
-            out[i, j] = t * inv
-    return True
-
-
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _cho_solve(
-    low: FloatArray, inv_diag: FloatArray, b: FloatArray, out: FloatArray
-) -> None:  # pragma: no cover - compiled
-    """Solve ``(L L') x = b`` given the lower factor ``L`` (upper triangle not read)."""
-    n = low.shape[0]
+# --------------------------------------------------------------------------- 1. priors
+@njit(**_JIT)
+def _identity(out: FloatArray) -> None:  # pragma: no cover - compiled
+    n = out.shape[0]
     for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= low[i, k] * out[k]
-        out[i] = s * inv_diag[i]
-    for i in range(n - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, n):
-            s -= low[k, i] * out[k]
-        out[i] = s * inv_diag[i]
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _tri_inverse(
-    low: FloatArray, inv_diag: FloatArray, work: FloatArray
+@njit(**_JIT)
+def _prepare_priors(
+    m0: FloatArray, s0: FloatArray, degenerate: np.ndarray, n_lanes: int
+) -> tuple[FloatArray, FloatArray, np.ndarray, FloatArray, FloatArray]:  # pragma: no cover
+    """Prior precisions ``p0 = S0^-1`` (P, n, n), ``logdet0 = log|S0|`` (P,), ``ok`` (P,)
+    (False where ``S0`` is not positive definite; degenerate priors are skipped, p0 = I), and
+    the softmax of every prior mean, the cold start of its problems: ``e0 = exp(m0 - max m0)``
+    (P, n) and ``[sum e0, logsumexp(m0)]`` (P, 2)."""
+    n_prior, n = s0.shape[0], s0.shape[1]
+    p0 = np.empty((n_prior, n, n))
+    logdet0 = np.zeros(n_prior)
+    ok = np.ones(n_prior, dtype=np.bool_)
+    e0, tl0 = _prior_softmax(m0, n_lanes)
+    low = np.zeros((n, n, n_lanes))
+    for i in range(n):
+        low[i, i] = 1.0
+    work = np.zeros((n, n, n_lanes))
+    inv = np.zeros((n, n, n_lanes))
+    dinv = np.ones((n, n_lanes))
+    lane_ok = np.ones(n_lanes)
+    ld = np.zeros(n_lanes)
+    slot = np.empty(n_lanes, dtype=np.int64)
+    q = 0
+    while q < n_prior:
+        w = 0
+        while q < n_prior and w < n_lanes:
+            if degenerate[q]:
+                _identity(p0[q])
+            else:
+                slot[w] = q
+                for i in range(n):
+                    for j in range(i + 1):
+                        low[i, j, w] = s0[q, i, j]
+                lane_ok[w] = 1.0
+                w += 1
+            q += 1
+        if w == 0:
+            continue
+        ln.cholesky(low, low, dinv, lane_ok, w)
+        ln.log_det(low, ld, w)
+        ln.cho_inverse(low, dinv, inv, work, w)
+        for l in range(w):
+            qq = slot[l]
+            ok[qq] = lane_ok[l] > 0.0
+            if ok[qq]:
+                logdet0[qq] = ld[l]
+                for i in range(n):
+                    for j in range(n):
+                        p0[qq, i, j] = inv[i, j, l]
+            else:
+                _identity(p0[qq])
+    return p0, logdet0, ok, e0, tl0
+
+
+@njit(**_JIT)
+def _prior_softmax(
+    m0: FloatArray, n_lanes: int
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover
+    """Softmax of every row of m0 with :func:`._lanes.softmax`: e0 (P, n), [tot, lse] (P, 2)."""
+    n_prior, n = m0.shape
+    e0 = np.empty((n_prior, n))
+    tl0 = np.empty((n_prior, 2))
+    z = np.zeros((n, n_lanes))
+    e = np.zeros((n, n_lanes))
+    tot = np.ones(n_lanes)
+    lse = np.zeros(n_lanes)
+    for q0 in range(0, n_prior, n_lanes):
+        w = min(n_lanes, n_prior - q0)
+        for l in range(w):
+            for i in range(n):
+                z[i, l] = m0[q0 + l, i]
+        ln.softmax(z, e, tot, lse, w)
+        for l in range(w):
+            for i in range(n):
+                e0[q0 + l, i] = e[i, l]
+            tl0[q0 + l, 0] = tot[l]
+            tl0[q0 + l, 1] = lse[l]
+    return e0, tl0
+
+
+# ---------------------------------------------------------------------- 2. Newton modes
+@njit(**_INLINE)
+def _load(
+    b: int,
+    l: int,
+    m0: FloatArray,
+    p0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    prior_index: IntArray,
+    labels: IntArray,
+    warm: np.ndarray,
+    z_out: FloatArray,
+    status: np.ndarray,
+    st: FloatArray,
+    vec: FloatArray,
+    p0l: FloatArray,
+    cnt: IntArray,
+    rr: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Put problem ``b`` into lane ``l``: its prior precision and label, and its start. A cold
+    start ``z = m0`` is complete here; a warm one, ``z = m0 + r`` with ``r`` the previous
+    problem's mode displacement (when ``warm[b]`` and that problem converged), is marked
+    ``_NEW`` and evaluated by :func:`_start_warm` for all new lanes at once."""
+    n = m0.shape[1]
+    q = prior_index[b]
+    f = labels[b]
+    z, r, pr, ef = vec[_Z], vec[_R], vec[_PR], vec[_EF]
+    cnt[_PROB, l] = b
+    cnt[_LAB, l] = f
+    cnt[_IT, l] = 0
+    cnt[_ROUND, l] = 0
+    st[_PREV, l] = 0.0
+    for i in range(n):
+        ef[i, l] = 1.0 if i == f else 0.0
+        for k in range(i + 1):
+            p0l[i, k, l] = p0[q, i, k]
+    if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
+        qs = prior_index[b - 1]
+        for i in range(n):
+            v = z_out[b - 1, i] - m0[qs, i]
+            rr[i] = v
+            r[i, l] = v
+            z[i, l] = m0[q, i] + v
+        quad = 0.0
+        for i in range(n):
+            s = 0.0
+            for k in range(n):
+                s += p0[q, i, k] * rr[k]
+            pr[i, l] = s
+            quad += rr[i] * s
+        st[_QUAD, l] = quad
+        st[_NEW, l] = 1.0
+    else:
+        _cold(l, q, f, m0, e0, tl0, st, vec)
+
+
+@njit(**_INLINE)
+def _cold(
+    l: int,
+    q: int,
+    f: int,
+    m0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    st: FloatArray,
+    vec: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Lane ``l`` at the cold start ``z = m0`` of prior ``q`` (softmax precomputed)."""
+    z, r, pr, e = vec[_Z], vec[_R], vec[_PR], vec[_E]
+    for i in range(m0.shape[1]):
+        z[i, l] = m0[q, i]
+        r[i, l] = 0.0
+        pr[i, l] = 0.0
+        e[i, l] = e0[q, i]
+    st[_TOT, l] = tl0[q, 0]
+    st[_LSE, l] = tl0[q, 1]
+    st[_G0, l] = tl0[q, 1] - m0[q, f]
+    st[_QUAD, l] = 0.0
+    st[_NEW, l] = 0.0
+
+
+@njit(**_JIT)
+def _start_warm(
+    st: FloatArray,
+    vec: FloatArray,
+    cnt: IntArray,
+    m0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    prior_index: IntArray,
+    zs: FloatArray,
+    es: FloatArray,
+    ts: FloatArray,
+    w: int,
+) -> None:  # pragma: no cover - compiled
+    """Finish the warm starts of all ``_NEW`` lanes: the softmax and objective at
+    ``z = m0 + r``, computed for up to ``VW`` of them at once in the scratch lanes ``zs``,
+    ``es`` (n, VW), ``ts`` (2, VW); a warm start is kept only if it beats the cold start."""
+    n = vec.shape[1]
+    z, e = vec[_Z], vec[_E]
+    lanes = np.empty(VW, dtype=np.int64)
+    l = 0
+    while l < w:
+        k = 0
+        while l < w and k < VW:
+            if st[_NEW, l] > 0.0:
+                lanes[k] = l
+                for i in range(n):
+                    zs[i, k] = z[i, l]
+                k += 1
+            l += 1
+        if k == 0:
+            continue
+        ln.softmax(zs, es, ts[0], ts[1], k)
+        for j in range(k):
+            ll = lanes[j]
+            b, f = cnt[_PROB, ll], cnt[_LAB, ll]
+            q = prior_index[b]
+            quad, lse = st[_QUAD, ll], ts[1, j]
+            g0 = 0.5 * quad - zs[f, j] + lse
+            g_cold = tl0[q, 1] - m0[q, f]
+            if quad > 0.0 and g_cold <= g0:
+                _cold(ll, q, f, m0, e0, tl0, st, vec)
+                continue
+            for i in range(n):
+                e[i, ll] = es[i, j]
+            st[_TOT, ll] = ts[0, j]
+            st[_LSE, ll] = lse
+            st[_G0, ll] = g0
+            st[_NEW, ll] = 0.0
+
+
+@njit(**_JIT)
+def _direction(
+    st: FloatArray, vec: FloatArray, p0l: FloatArray, hess: FloatArray, dinv: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """Newton direction on every lane: gradient ``S0^-1 r + p - e_f``, Hessian
+    ``S0^-1 + diag(p) - p p'`` (factored in place), ``delta = -H^-1 grad``, the decrement
+    ``-grad' delta``, the largest step ``|delta|_inf``, ``u = S0^-1 delta`` and the two inner
+    products with which ``(z - m0)' S0^-1 (z - m0)`` is updated along ``delta`` in O(F)."""
+    n, n_lanes = p0l.shape[0], p0l.shape[2]
+    e, pr, p, grad, ef = vec[_E], vec[_PR], vec[_P], vec[_GRAD], vec[_EF]
+    delta, u = vec[_DELTA], vec[_U]
+    zero = vsplat(0.0)
+    for c in range(0, w, VW):
+        tot = vload(st[_TOT], c)
+        for i in range(n):
+            pi = vload(e, i * n_lanes + c) / tot
+            vstore(p, i * n_lanes + c, pi)
+            vstore(
+                grad, i * n_lanes + c, vload(pr, i * n_lanes + c) + pi - vload(ef, i * n_lanes + c)
+            )
+            for j in range(i + 1):
+                pj = vload(p, j * n_lanes + c)
+                vstore(
+                    hess, (i * n + j) * n_lanes + c, vload(p0l, (i * n + j) * n_lanes + c) - pi * pj
+                )
+            at = (i * n + i) * n_lanes + c
+            vstore(hess, at, vload(hess, at) + pi)
+        vstore(st[_OK], c, vsplat(1.0))
+    ln.cholesky(hess, hess, dinv, st[_OK], w)
+    ln.cho_solve(hess, dinv, grad, delta, w)
+    for c in range(0, w, VW):
+        dec = zero
+        step = zero
+        for i in range(n):
+            d = -vload(delta, i * n_lanes + c)
+            vstore(delta, i * n_lanes + c, d)
+            dec = dec - vload(grad, i * n_lanes + c) * d
+            ad = vabs(d)
+            step = where_gt(ad, step, ad, step)
+        vstore(st[_DEC], c, dec)
+        vstore(st[_STEP], c, step)
+    ln.sym_matvec(p0l, delta, u, w)
+    for c in range(0, w, VW):
+        d_pr = zero
+        d_u = zero
+        for i in range(n):
+            d = vload(delta, i * n_lanes + c)
+            d_pr = d_pr + d * vload(pr, i * n_lanes + c)
+            d_u = d_u + d * vload(u, i * n_lanes + c)
+        vstore(st[_DPR], c, d_pr)
+        vstore(st[_DU], c, d_u)
+
+
+@njit(**_INLINE)
+def _armijo(g0: float, gn: float, t: float, dec: float, slack: float) -> bool:  # pragma: no cover
+    """Sufficient decrease, with the rounding slack; a decrement below the rounding level of
+    g cannot be judged by g, so the step is then taken."""
+    return gn <= g0 - _ARMIJO * t * dec + slack or dec <= slack
+
+
+@njit(**_JIT)
+def _full_step_trial(
+    st: FloatArray, vec: FloatArray, cnt: IntArray, w: int
 ) -> None:  # pragma: no cover
-    """``work = L^-1`` (lower triangular; its upper triangle is not written)."""
-    n = low.shape[0]
-    for j in range(n):
-        work[j, j] = inv_diag[j]
-        for i in range(j + 1, n):
-            s = 0.0
-            for k in range(j, i):
-                s -= low[i, k] * work[k, j]
-            work[i, j] = s * inv_diag[i]
+    """The full Newton step ``zn = z + delta`` on every lane, its softmax and objective, the
+    rounding slack of the Armijo test and whether the full step passes it (``_TAKE``)."""
+    n, n_lanes = vec.shape[1], vec.shape[2]
+    z, zn, delta = vec[_Z], vec[_ZN], vec[_DELTA]
+    for c in range(0, w, VW):
+        for i in range(n):
+            at = i * n_lanes + c
+            vstore(zn, at, vload(z, at) + vload(delta, at))
+    ln.softmax(zn, vec[_EN], st[_TOTN], st[_LSEN], w)
+    for l in range(w):
+        f = cnt[_LAB, l]
+        quad, dec = st[_QUAD, l], st[_DEC, l]
+        gn = 0.5 * (quad + 2.0 * st[_DPR, l] + st[_DU, l]) - zn[f, l] + st[_LSEN, l]
+        # Rounding level of g: its terms are of size |z_f|, |lse| and quad / 2.
+        slack = _ROUNDING * (1.0 + abs(z[f, l]) + abs(st[_LSE, l]) + 0.5 * quad)
+        st[_GN, l] = gn
+        st[_SLACK, l] = slack
+        st[_T, l] = 1.0
+        ok = st[_OK, l] > 0.0 and _armijo(st[_G0, l], gn, 1.0, dec, slack)
+        st[_TAKE, l] = 1.0 if ok else 0.0
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _cho_inverse(
-    low: FloatArray, inv_diag: FloatArray, out: FloatArray, work: FloatArray
-) -> None:  # pragma: no cover - compiled
-    """``out = (L L')^-1`` (symmetric), via the inverse of the triangular factor."""
-    n = low.shape[0]
-    _tri_inverse(low, inv_diag, work)
-    # out = L^-T L^-1
-    for i in range(n):
-        for j in range(i + 1):
-            s = 0.0
-            for k in range(i, n):
-                s += work[k, i] * work[k, j]
-            out[i, j] = s
-            out[j, i] = s
+@njit(**_JIT)
+def _backtrack(st: FloatArray, vec: FloatArray, cnt: IntArray, l: int) -> bool:  # pragma: no cover
+    """Armijo backtracking on lane ``l`` after a rejected full step (t = 1/2, 1/4, ...); on
+    success sets ``_T``, the trial point, its softmax and objective and ``_TAKE``. False when
+    no step passes: no measurable decrease in any direction (optimal to rounding)."""
+    n = vec.shape[1]
+    z, zn, en, delta = vec[_Z], vec[_ZN], vec[_EN], vec[_DELTA]
+    f = cnt[_LAB, l]
+    g0, dec, slack = st[_G0, l], st[_DEC, l], st[_SLACK, l]
+    quad, d_pr, d_u = st[_QUAD, l], st[_DPR, l], st[_DU, l]
+    t = 1.0
+    for _ in range(_MAX_BACKTRACK - 1):
+        t *= 0.5
+        for i in range(n):
+            zn[i, l] = z[i, l] + t * delta[i, l]
+        tot_n, lse_n = ln.lane_softmax(zn, en, l)
+        gn = 0.5 * (quad + 2.0 * t * d_pr + t * t * d_u) - zn[f, l] + lse_n
+        if _armijo(g0, gn, t, dec, slack):
+            st[_TOTN, l], st[_LSEN, l], st[_GN, l], st[_T, l] = tot_n, lse_n, gn, t
+            st[_TAKE, l] = 1.0
+            return True
+    return False
 
 
-@njit(cache=True, inline="always", error_model="numpy", fastmath=_FASTMATH)
-def _logsumexp(z: FloatArray) -> float:  # pragma: no cover - compiled
-    mx = z[0]
-    for i in range(1, z.shape[0]):
-        mx = max(mx, z[i])
+@njit(**_JIT)
+def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+    """Move every lane with ``_TAKE`` to its trial point: ``z = zn``, ``r += t delta``,
+    ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``."""
+    n, n_lanes = vec.shape[1], vec.shape[2]
+    z, r, pr, e = vec[_Z], vec[_R], vec[_PR], vec[_E]
+    zn, en, delta, u = vec[_ZN], vec[_EN], vec[_DELTA], vec[_U]
+    half, two = vsplat(0.5), vsplat(2.0)
+    for c in range(0, w, VW):
+        take = vload(st[_TAKE], c)
+        t = vload(st[_T], c)
+        zmax = vsplat(0.0)
+        for i in range(n):
+            at = i * n_lanes + c
+            zi = where_gt(take, half, vload(zn, at), vload(z, at))
+            vstore(z, at, zi)
+            ri = vload(r, at)
+            vstore(r, at, where_gt(take, half, ri + t * vload(delta, at), ri))
+            pri = vload(pr, at)
+            vstore(pr, at, where_gt(take, half, pri + t * vload(u, at), pri))
+            vstore(e, at, where_gt(take, half, vload(en, at), vload(e, at)))
+            az = vabs(zi)
+            zmax = where_gt(az, zmax, az, zmax)
+        vstore(st[_ZMAX], c, zmax)
+        quad = vload(st[_QUAD], c)
+        quad_n = quad + two * t * vload(st[_DPR], c) + t * t * vload(st[_DU], c)
+        vstore(st[_QUAD], c, where_gt(take, half, quad_n, quad))
+        for row, new in ((_TOT, _TOTN), (_LSE, _LSEN), (_G0, _GN)):
+            old = vload(st[row], c)
+            vstore(st[row], c, where_gt(take, half, vload(st[new], c), old))
+
+
+@njit(**_INLINE)
+def _stopped(st: FloatArray, cnt: IntArray, l: int, tol: float) -> bool:  # pragma: no cover
+    """After an accepted step on lane ``l``: whether a stopping rule is met.
+
+    Converged after a full Newton step below the tolerance, or when two full steps in a row
+    contract so fast that the error left is below it: with the rate r = s_k / s_{k-1} < 1,
+    the remaining error is at most ~ s_k r / (1 - r) (exact for linear convergence, an
+    over-estimate for Newton's quadratic one); or after several steps whose decrement is at
+    the rounding level of g (the gradient's own noise floor).
+    """
+    step = st[_STEP, l]
+    if st[_T, l] == 1.0:
+        bound = tol * (1.0 + st[_ZMAX, l])
+        prev = st[_PREV, l]
+        if step <= bound or (step < prev and step * step <= bound * (prev - step)):
+            return True
+        st[_PREV, l] = step
+    else:
+        st[_PREV, l] = 0.0
+    if st[_DEC, l] <= st[_SLACK, l]:
+        cnt[_ROUND, l] += 1
+        if cnt[_ROUND, l] >= _ROUNDING_STEPS:
+            return True
+    return False
+
+
+@njit(**_JIT)
+def _optimal_to_rounding(
+    z: FloatArray, m0: FloatArray, s0: FloatArray, f: int, l: int
+) -> bool:  # pragma: no cover - compiled
+    """On a problem at the limit of double precision (a logit prior with condition number
+    ~1e15 and beyond), accept the iterate of lane ``l`` if it satisfies the optimality
+    condition ``(z - m0) + S0 (p - e_f) = 0`` to within _RESIDUAL of its scale, a form that does
+    not involve S0^-1. m0 (n,), s0 (n, n) of the lane's problem."""
+    n = m0.shape[0]
+    mx = z[0, l]
+    for i in range(1, n):
+        mx = max(mx, z[i, l])
     tot = 0.0
-    for i in range(z.shape[0]):
-        tot += np.exp(z[i] - mx)
-    return mx + np.log(tot)
+    for i in range(n):
+        tot += np.exp(z[i, l] - mx)
+    lse = mx + np.log(tot)
+    res_max = 0.0
+    scale = 1.0
+    for i in range(n):
+        acc = z[i, l] - m0[i]
+        for k in range(n):
+            acc += s0[i, k] * (np.exp(z[k, l] - lse) - (1.0 if k == f else 0.0))
+            scale = max(scale, abs(s0[i, k]))
+        res_max = max(res_max, abs(acc))
+        scale = max(scale, abs(z[i, l]))
+    return res_max <= _RESIDUAL * scale
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def laplace_logits_kernel(
+@njit(**_INLINE)
+def _next_problem(
+    b: int,
+    warm: np.ndarray,
+    heads: IntArray,
+    cursor: IntArray,
+    m0: FloatArray,
+    degenerate: np.ndarray,
+    prior_ok: np.ndarray,
+    prior_index: IntArray,
+    z_out: FloatArray,
+    status: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The next problem that needs Newton after problem ``b`` (-1 before the first): the next
+    one of b's chain, else the head of the next chain; -1 when none is left. Problems on the
+    way that need no Newton (x = 0, or a prior that is not positive definite) are settled."""
+    n_prob = warm.shape[0]
+    while True:
+        if 0 <= b < n_prob - 1 and warm[b + 1]:
+            b += 1
+        elif cursor[0] < heads.shape[0]:
+            b = heads[cursor[0]]
+            cursor[0] += 1
+        else:
+            return -1
+        q = prior_index[b]
+        if degenerate[q] or not prior_ok[q]:
+            status[b] = _DEGENERATE if degenerate[q] else _PRIOR_NOT_PD
+            for i in range(m0.shape[1]):
+                z_out[b, i] = m0[q, i]
+            continue
+        return b
+
+
+@njit(**_INLINE)
+def _finish(
+    l: int,
+    stopped: bool,
+    vec: FloatArray,
+    st: FloatArray,
+    cnt: IntArray,
     m0: FloatArray,
     s0: FloatArray,
     prior_index: IntArray,
+    z_out: FloatArray,
+    quad_out: FloatArray,
+    iterations: IntArray,
+    status: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Write lane ``l``'s problem out: its mode, Newton iterations, status and quadratic form;
+    an unconverged iterate is accepted if it is optimal to rounding (PRECISION_LIMITED)."""
+    b = cnt[_PROB, l]
+    z = vec[_Z]
+    if stopped:
+        status[b] = _CONVERGED
+    else:
+        q = prior_index[b]
+        accept = _optimal_to_rounding(z, m0[q], s0[q], cnt[_LAB, l], l)
+        status[b] = _PRECISION_LIMITED if accept else _MAX_ITER
+    for i in range(z.shape[0]):
+        z_out[b, i] = z[i, l]
+    quad_out[b] = st[_QUAD, l]
+    iterations[b] = cnt[_IT, l]
+
+
+@njit(**_JIT)
+def _move_lane(
+    src: int, dst: int, st: FloatArray, vec: FloatArray, p0l: FloatArray, cnt: IntArray
+) -> None:  # pragma: no cover - compiled
+    """Copy the state carried between iterations from lane ``src`` to lane ``dst``."""
+    n = p0l.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            p0l[i, j, dst] = p0l[i, j, src]
+    for v in (_Z, _R, _PR, _E, _EF):
+        for i in range(n):
+            vec[v, i, dst] = vec[v, i, src]
+    for s in (_TOT, _LSE, _G0, _QUAD, _PREV, _NEW):
+        st[s, dst] = st[s, src]
+    for k in range(_N_CNT):
+        cnt[k, dst] = cnt[k, src]
+
+
+@njit(**_JIT)
+def _chain_heads(warm: np.ndarray) -> IntArray:  # pragma: no cover - compiled
+    """Problems that start a chain: the first one and every one not warm-started."""
+    n_heads = 0
+    for b in range(warm.shape[0]):
+        if b == 0 or not warm[b]:
+            n_heads += 1
+    heads = np.empty(n_heads, dtype=np.int64)
+    n_heads = 0
+    for b in range(warm.shape[0]):
+        if b == 0 or not warm[b]:
+            heads[n_heads] = b
+            n_heads += 1
+    return heads
+
+
+@njit(**_JIT)
+def _solve_modes(
+    m0: FloatArray,
+    s0: FloatArray,
+    degenerate: np.ndarray,
+    p0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    prior_ok: np.ndarray,
+    prior_index: IntArray,
     labels: IntArray,
-    warm_from: IntArray,
+    warm: np.ndarray,
+    tol: float,
+    max_iter: int,
+    n_lanes: int,
+    z_out: FloatArray,
+    quad_out: FloatArray,
+    iterations: IntArray,
+    status: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Newton modes of all problems, ``n_lanes`` at a time (see the module docstring)."""
+    n = m0.shape[1]
+    heads = _chain_heads(warm)
+    cursor = np.zeros(1, dtype=np.int64)
+    vec = np.zeros((_N_VEC, n, n_lanes))
+    st = np.zeros((_N_ST, n_lanes))
+    st[_TOT] = 1.0
+    cnt = np.zeros((_N_CNT, n_lanes), dtype=np.int64)
+    p0l = np.zeros((n, n, n_lanes))
+    for i in range(n):
+        p0l[i, i] = 1.0
+    hess = np.zeros((n, n, n_lanes))
+    dinv = np.ones((n, n_lanes))
+    busy = np.zeros(n_lanes, dtype=np.bool_)
+    stalled = np.zeros(n_lanes, dtype=np.bool_)  # no acceptable step: stop
+    rr = np.zeros(n)  # scratch: one warm-start displacement
+    zs = np.zeros((n, VW))  # scratch lanes of the warm starts
+    es = np.zeros((n, VW))
+    ts = np.ones((2, VW))
+
+    w = 0
+    while w < n_lanes:
+        b = _next_problem(
+            -1, warm, heads, cursor, m0, degenerate, prior_ok, prior_index, z_out, status
+        )
+        if b < 0:
+            break
+        _load(
+            b, w, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l, cnt, rr
+        )
+        w += 1
+    _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, w)
+    while w > 0:
+        _direction(st, vec, p0l, hess, dinv, w)
+        _full_step_trial(st, vec, cnt, w)
+        for l in range(w):
+            cnt[_IT, l] += 1
+            stalled[l] = False
+            if st[_TAKE, l] == 0.0 and st[_OK, l] > 0.0:
+                stalled[l] = not _backtrack(st, vec, cnt, l)
+        _take_step(st, vec, w)
+        any_new = False
+        for l in range(w):
+            busy[l] = True
+            if st[_OK, l] == 0.0:  # lost positive definiteness: cannot happen for SPD S0
+                stopped, done = False, True
+            elif stalled[l]:  # converged if the decrement is at the rounding level
+                stopped, done = st[_DEC, l] <= 1e4 * st[_SLACK, l], True
+            else:
+                stopped = _stopped(st, cnt, l, tol)
+                done = stopped or cnt[_IT, l] >= max_iter
+            if not done:
+                continue
+            _finish(
+                l, stopped, vec, st, cnt, m0, s0, prior_index, z_out, quad_out, iterations, status
+            )
+            b = _next_problem(
+                cnt[_PROB, l],
+                warm,
+                heads,
+                cursor,
+                m0,
+                degenerate,
+                prior_ok,
+                prior_index,
+                z_out,
+                status,
+            )
+            if b >= 0:
+                _load(
+                    b, l, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l,
+                    cnt, rr,
+                )  # fmt: skip
+                any_new = any_new or st[_NEW, l] > 0.0
+            else:
+                busy[l] = False
+        # keep the busy lanes in front so that the lane loops run over [0, w) only
+        l = 0
+        while l < w:
+            if busy[l]:
+                l += 1
+                continue
+            w -= 1
+            if l < w:
+                _move_lane(w, l, st, vec, p0l, cnt)
+                busy[l] = busy[w]
+        if any_new:
+            _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, w)
+
+
+# -------------------------------------------------------------------------- 3. summaries
+@njit(**_JIT)
+def _mode_terms(
+    hess: FloatArray,
+    li: FloatArray,
+    dinv: FloatArray,
+    p: FloatArray,
+    ok: FloatArray,
+    ldz: FloatArray,
+    wtrace: FloatArray,
+    w: int,
+) -> None:  # pragma: no cover - compiled
+    """At the modes, with ``hess`` holding ``S0^-1`` and ``p`` the softmax: the Hessian,
+    factored in place, ``li = L^-1``, ``ldz = log|Sz|`` and ``wtrace = tr(W Sz)``."""
+    n, n_lanes = hess.shape[0], hess.shape[2]
+    zero = vsplat(0.0)
+    for c in range(0, w, VW):
+        for i in range(n):
+            pi = vload(p, i * n_lanes + c)
+            for j in range(i + 1):
+                at = (i * n + j) * n_lanes + c
+                vstore(hess, at, vload(hess, at) - pi * vload(p, j * n_lanes + c))
+            at = (i * n + i) * n_lanes + c
+            vstore(hess, at, vload(hess, at) + pi)
+        vstore(ok, c, vsplat(1.0))
+    ln.cholesky(hess, hess, dinv, ok, w)
+    for l in range(w):
+        s = 0.0
+        for i in range(n):
+            s += np.log(dinv[i, l])
+        ldz[l] = 2.0 * s
+    ln.tri_inverse(hess, dinv, li, w)
+    # tr(W Sz) = sum_i p_i Sz_ii - |Li p|^2, Sz = Li' Li
+    for c in range(0, w, VW):
+        acc_w = zero
+        for i in range(n):
+            acc = zero
+            for k in range(i, n):
+                v = vload(li, (k * n + i) * n_lanes + c)
+                acc = acc + v * v
+            acc_w = acc_w + vload(p, i * n_lanes + c) * acc
+        for k in range(n):
+            acc = zero
+            for i in range(k + 1):
+                acc = acc + vload(li, (k * n + i) * n_lanes + c) * vload(p, i * n_lanes + c)
+            acc_w = acc_w - acc * acc
+        vstore(wtrace, c, acc_w)
+
+
+@njit(**_JIT)
+def _summaries(
+    s0: FloatArray,
+    p0: FloatArray,
+    logdet0: FloatArray,
+    prior_index: IntArray,
+    labels: IntArray,
+    z_out: FloatArray,
+    quad_out: FloatArray,
+    status: np.ndarray,
+    want_cov: bool,
+    n_lanes: int,
+    sz_out: FloatArray,
+    log_ev: FloatArray,
+    kl: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Log evidence, KL and (if ``want_cov``) Laplace covariance at every mode.
+
+    ``log C = log softmax(z)_f - quad / 2 + (log|Sz| - log|S0|) / 2`` and
+    ``KL = (tr(S0^-1 Sz) + quad - F + log|S0| - log|Sz|) / 2``, with
+    ``tr(S0^-1 Sz) = F - tr(W Sz)``, ``W = diag(p) - p p'``.
+    """
+    n_prob, n = z_out.shape
+    z = np.zeros((n, n_lanes))
+    e = np.zeros((n, n_lanes))
+    p = np.zeros((n, n_lanes))
+    tot = np.ones(n_lanes)
+    lse = np.zeros(n_lanes)
+    hess = np.zeros((n, n, n_lanes))
+    li = np.zeros((n, n, n_lanes))
+    szl = np.zeros((n, n, n_lanes) if want_cov else (0, 0, 0))
+    dinv = np.ones((n, n_lanes))
+    ok = np.ones(n_lanes)
+    ldz = np.zeros(n_lanes)
+    wtrace = np.zeros(n_lanes)
+    slot = np.empty(n_lanes, dtype=np.int64)
+    b = 0
+    while b < n_prob:
+        w = 0
+        while b < n_prob and w < n_lanes:
+            code = status[b]
+            if code == _DEGENERATE:
+                log_ev[b] = -np.log(n)
+                kl[b] = 0.0
+                if want_cov:
+                    sz_out[b] = s0[prior_index[b]]
+            elif code == _PRIOR_NOT_PD:
+                log_ev[b] = np.nan
+                kl[b] = np.nan
+            else:
+                slot[w] = b
+                q = prior_index[b]
+                for i in range(n):
+                    z[i, w] = z_out[b, i]
+                    for j in range(i + 1):
+                        hess[i, j, w] = p0[q, i, j]
+                w += 1
+            b += 1
+        if w == 0:
+            continue
+        ln.softmax(z, e, tot, lse, w)
+        for i in range(n):
+            for l in range(w):
+                p[i, l] = e[i, l] / tot[l]
+        _mode_terms(hess, li, dinv, p, ok, ldz, wtrace, w)
+        if want_cov:
+            ln.gram_lower(li, szl, w)
+        for l in range(w):
+            bb = slot[l]
+            if ok[l] == 0.0:
+                status[bb] = _HESSIAN_NOT_PD
+                log_ev[bb] = np.nan
+                kl[bb] = np.nan
+                continue
+            ld0 = logdet0[prior_index[bb]]
+            quad = quad_out[bb]
+            log_ev[bb] = (z[labels[bb], l] - lse[l]) - 0.5 * quad + 0.5 * (ldz[l] - ld0)
+            kl[bb] = 0.5 * ((n - wtrace[l]) + quad - n + ld0 - ldz[l])
+            if want_cov:
+                for i in range(n):
+                    for j in range(n):
+                        sz_out[bb, i, j] = szl[i, j, l]
+
+
+# ------------------------------------------------------------------------------ entry
+@njit(**_JIT)
+def laplace_logits_kernel(
+    m0: FloatArray,
+    s0: FloatArray,
+    degenerate: np.ndarray,
+    prior_index: IntArray,
+    labels: IntArray,
+    warm: np.ndarray,
     tol: float,
     max_iter: int,
     want_cov: bool,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IntArray]:
+    n_lanes: int,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IntArray, np.ndarray]:
     """Batched logit-space Laplace solves.
 
     Parameters
     ----------
-    m0 : (P, F) logit prior means; s0 : (P, F, F) logit prior covariances (SPD).
+    m0 : (P, F) logit prior means; s0 : (P, F, F) logit prior covariances (lower triangle
+    read); degenerate : (P,) bool, True where ``x = 0`` (the prior is returned, ``C = 1/F``).
     prior_index : (B,) index into the P priors of each problem; labels : (B,) in 0..F-1.
-    warm_from : (B,) index of an earlier problem (< b) whose mode displacement ``z* - m0``
-    starts problem b (similar priors converge in fewer steps), or -1 to start at ``m0``.
+    warm : (B,) bool: problem b starts from the mode displacement ``z* - m0`` of problem b - 1
+    (when that one converged; similar priors converge in fewer steps), else from ``m0``.
     tol : step tolerance (relative to 1 + |z|_inf); max_iter : Newton iteration cap;
-    want_cov : fill ``sz`` (else it is left uninitialised: the EFE needs only its trace
-    and log-determinant).
+    want_cov : fill ``sz`` (else it is empty: the EFE needs only its trace and log-determinant);
+    n_lanes : problems in flight at once (>= 1; the results do not depend on it).
 
     Returns
     -------
-    z : (B, F) modes; sz : (B, F, F) Laplace covariances; p0 : (P, F, F) prior precisions;
-    log_evidence : (B,); kl : (B,) KL(N(z, sz) || N(m0, s0)); quad : (B,)
-    (z - m0)' S0^-1 (z - m0); status : (B,) Newton iterations used, -1 when S0 is not
-    positive definite, -2 when Newton did not converge.
+    z : (B, F) modes; sz : (B, F, F) Laplace covariances (or (0, F, F)); p0 : (P, F, F) prior
+    precisions (identity where degenerate); log_evidence : (B,); kl : (B,)
+    KL(N(z, sz) || N(m0, s0)); iterations : (B,) Newton iterations used;
+    status : (B,) int8 codes of :class:`LaplaceStatus`.
     """
-    n_prior, n = m0.shape
     n_prob = labels.shape[0]
-    p0 = np.empty((n_prior, n, n))
-    logdet0 = np.empty(n_prior)
-    prior_ok = np.ones(n_prior, dtype=np.bool_)
-    low = np.empty((n, n))
-    work = np.empty((n, n))
-    dinv = np.empty(n)
-    for q in range(n_prior):
-        if not _cholesky(s0[q], low, dinv):
-            prior_ok[q] = False
-            for i in range(n):
-                for j in range(n):
-                    p0[q, i, j] = 1.0 if i == j else 0.0
-            logdet0[q] = 0.0
-            continue
-        ld = 0.0
-        for i in range(n):
-            ld += np.log(low[i, i])
-        logdet0[q] = 2.0 * ld
-        _cho_inverse(low, dinv, p0[q], work)
-
+    n = m0.shape[1]
+    lanes = ln.lane_count(min(n_lanes, max(n_prob, m0.shape[0])))
+    p0, logdet0, prior_ok, e0, tl0 = _prepare_priors(m0, s0, degenerate, lanes)
     z_out = np.empty((n_prob, n))
+    quad_out = np.zeros(n_prob)
+    iterations = np.zeros(n_prob, dtype=np.int64)
+    status = np.full(n_prob, _MAX_ITER, dtype=np.int8)
+    _solve_modes(
+        m0, s0, degenerate, p0, e0, tl0, prior_ok, prior_index, labels, warm, tol, max_iter, lanes,
+        z_out, quad_out, iterations, status,
+    )  # fmt: skip
     sz_out = np.empty((n_prob if want_cov else 0, n, n))
     log_ev = np.empty(n_prob)
     kl = np.empty(n_prob)
-    quad_out = np.empty(n_prob)
-    status = np.zeros(n_prob, dtype=np.int64)
-
-    z = np.empty(n)
-    zn = np.empty(n)
-    r = np.empty(n)
-    p = np.empty(n)
-    grad = np.empty(n)
-    delta = np.empty(n)
-    hess = np.empty((n, n))
-    pr = np.empty(n)
-    u = np.empty(n)
-
-    for b in range(n_prob):
-        q = prior_index[b]
-        f = labels[b]
-        pq = p0[q]
-        mq = m0[q]
-        if not prior_ok[q]:
-            status[b] = -1
-            for i in range(n):
-                z_out[b, i] = mq[i]
-            log_ev[b] = np.nan
-            kl[b] = np.nan
-            quad_out[b] = np.nan
-            continue
-        # State: z, r = z - m0, pr = S0^-1 r, quad = r' S0^-1 r. Along a Newton direction
-        # delta (with u = S0^-1 delta) the objective is evaluated in O(F):
-        # quad(t) = quad + 2 t delta'pr + t^2 delta'u.
-        src = warm_from[b]
-        if src >= 0 and src < b and status[src] > 0:
-            msrc = m0[prior_index[src]]
-            for i in range(n):
-                r[i] = z_out[src, i] - msrc[i]
-        else:
-            for i in range(n):
-                r[i] = 0.0
-        quad = 0.0
-        for i in range(n):
-            z[i] = mq[i] + r[i]
-            s = 0.0
-            for k in range(n):
-                s += pq[i, k] * r[k]
-            pr[i] = s
-            quad += r[i] * s
-        lse = _logsumexp(z)
-        g0 = 0.5 * quad - z[f] + lse
-        if quad > 0.0:  # keep the warm start only if it beats the cold start z = m0
-            lse_cold = _logsumexp(mq)
-            g_cold = lse_cold - mq[f]
-            if g_cold <= g0:
-                for i in range(n):
-                    z[i] = mq[i]
-                    r[i] = 0.0
-                    pr[i] = 0.0
-                quad = 0.0
-                lse = lse_cold
-                g0 = g_cold
-        converged = False
-        rounding_steps = 0
-        prev_step = 0.0
-        it = 0
-        while it < max_iter:
-            it += 1
-            for i in range(n):
-                p[i] = np.exp(z[i] - lse)
-            for i in range(n):
-                grad[i] = pr[i] + p[i]
-            grad[f] -= 1.0
-            # Hessian S0^-1 + diag(p) - p p'
-            for i in range(n):
-                for j in range(i + 1):
-                    hess[i, j] = pq[i, j] - p[i] * p[j]
-                hess[i, i] += p[i]
-            if not _cholesky(hess, low, dinv):  # cannot happen for SPD S0; guard anyway
-                break
-            _cho_solve(low, dinv, grad, delta)
-            dec = 0.0
-            step_max = 0.0
-            for i in range(n):
-                delta[i] = -delta[i]
-                dec -= grad[i] * delta[i]
-                step_max = max(step_max, abs(delta[i]))
-            d_pr = 0.0
-            d_u = 0.0
-            for i in range(n):
-                s = 0.0
-                for k in range(n):
-                    s += pq[i, k] * delta[k]
-                u[i] = s
-                d_pr += delta[i] * pr[i]
-                d_u += delta[i] * s
-            # Rounding level of g: its terms are of size |z_f|, |lse| and quad / 2.
-            slack = _ROUNDING * (1.0 + abs(z[f]) + abs(lse) + 0.5 * quad)
-            t = 1.0
-            gn = g0
-            lse_n = lse
-            accepted = False
-            for _ in range(_MAX_BACKTRACK):
-                for i in range(n):
-                    zn[i] = z[i] + t * delta[i]
-                lse_n = _logsumexp(zn)
-                gn = 0.5 * (quad + 2.0 * t * d_pr + t * t * d_u) - zn[f] + lse_n
-                # Armijo, with the rounding slack; a decrement below the rounding level of
-                # g cannot be judged by g, so the full Newton step is taken.
-                if gn <= g0 - _ARMIJO * t * dec + slack or dec <= slack:
-                    accepted = True
-                    break
-                t *= 0.5
-            if not accepted:  # no measurable decrease in any direction: optimal to rounding
-                converged = dec <= 1e4 * slack
-                break
-            z_max = 0.0
-            for i in range(n):
-                z[i] = zn[i]
-                r[i] += t * delta[i]
-                pr[i] += t * u[i]
-                z_max = max(z_max, abs(z[i]))
-            quad = quad + 2.0 * t * d_pr + t * t * d_u
-            lse = lse_n
-            g0 = gn
-            # Converged after a full Newton step below the tolerance, or when two full steps
-            # in a row contract so fast that the error left is below it: with the rate
-            # r = s_k / s_{k-1} < 1, the remaining error is at most ~ s_k r / (1 - r) (exact
-            # for linear convergence, an over-estimate for Newton's quadratic one); or after
-            # several steps whose decrement is at the rounding level of g (the gradient's own
-            # noise floor).
-            if t == 1.0:
-                bound = tol * (1.0 + z_max)
-                if step_max <= bound or (
-                    step_max < prev_step and step_max * step_max <= bound * (prev_step - step_max)
-                ):
-                    converged = True
-                    break
-                prev_step = step_max
-            else:
-                prev_step = 0.0
-            if dec <= slack:
-                rounding_steps += 1
-                if rounding_steps >= _ROUNDING_STEPS:
-                    converged = True
-                    break
-        if not converged:
-            # Out of iterations (or a failed factorisation) on a problem at the limit of double
-            # precision (a logit prior with condition number ~1e15 and beyond): accept the
-            # iterate if it satisfies the optimality condition (z - m0) + S0 (p - e_f) = 0 to
-            # within _RESIDUAL of its scale, a form that does not involve S0^-1.
-            lse_r = _logsumexp(z)
-            sq = s0[q]
-            res_max = 0.0
-            scale = 1.0
-            for i in range(n):
-                acc = z[i] - mq[i]
-                for k in range(n):
-                    acc += sq[i, k] * (np.exp(z[k] - lse_r) - (1.0 if k == f else 0.0))
-                    scale = max(scale, abs(sq[i, k]))
-                res_max = max(res_max, abs(acc))
-                scale = max(scale, abs(z[i]))
-            converged = res_max <= _RESIDUAL * scale
-        status[b] = it if converged else -2
-
-        # Laplace covariance and summaries at the mode.
-        mx = z[0]
-        for i in range(1, n):
-            mx = max(mx, z[i])
-        tot = 0.0
-        for i in range(n):
-            p[i] = np.exp(z[i] - mx)
-            tot += p[i]
-        lse = mx + np.log(tot)
-        for i in range(n):
-            p[i] /= tot
-        for i in range(n):
-            for j in range(i + 1):
-                hess[i, j] = pq[i, j] - p[i] * p[j]
-            hess[i, i] += p[i]
-        if not _cholesky(hess, low, dinv):
-            status[b] = -2
-            log_ev[b] = np.nan
-            kl[b] = np.nan
-            quad_out[b] = np.nan
-            continue
-        ldz = 0.0
-        for i in range(n):
-            ldz += np.log(dinv[i])
-        ldz *= 2.0
-        # tr(S0^-1 Sz) = F - tr(W Sz), W = diag(p) - p p', from Li = L^-1 (Sz = Li' Li):
-        # tr(W Sz) = sum_i p_i Sz_ii - |Li p|^2.
-        _tri_inverse(low, dinv, work)
-        wtrace = 0.0
-        for i in range(n):
-            s = 0.0
-            for k in range(i, n):
-                s += work[k, i] * work[k, i]
-            wtrace += p[i] * s
-        for k in range(n):
-            s = 0.0
-            for i in range(k + 1):
-                s += work[k, i] * p[i]
-            wtrace -= s * s
-        trace = n - wtrace
-        if want_cov:
-            szb = sz_out[b]
-            for i in range(n):
-                for j in range(i + 1):
-                    s = 0.0
-                    for k in range(i, n):
-                        s += work[k, i] * work[k, j]
-                    szb[i, j] = s
-                    szb[j, i] = s
-        for i in range(n):
-            z_out[b, i] = z[i]
-        quad_out[b] = quad
-        log_ev[b] = (z[f] - lse) - 0.5 * quad + 0.5 * (ldz - logdet0[q])
-        kl[b] = 0.5 * (trace + quad - n + logdet0[q] - ldz)
-    return z_out, sz_out, p0, log_ev, kl, quad_out, status
+    _summaries(
+        s0, p0, logdet0, prior_index, labels, z_out, quad_out, status, want_cov, lanes,
+        sz_out, log_ev, kl,
+    )  # fmt: skip
+    return z_out, sz_out, p0, log_ev, kl, iterations, status

@@ -17,23 +17,23 @@ This equals the theta-space Laplace approximation (dimension ``d = C F``) to sol
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .._validate import FloatArray, IntArray, as_float_array, check_labels, n_labels_of
+from ..errors import ConvergenceWarning
 from ..mixture import symmetrize
-from ._kernel import laplace_logits_kernel
+from ._kernel import LANES, laplace_logits_kernel
+from ._moments import logit_moments_into
+from .result import LaplaceResult, LaplaceStatus
 
 #: Newton step tolerance, relative to ``1 + |z|_inf``.
 NEWTON_TOL = 1e-10
 #: Newton iteration cap (damped Newton on this convex problem needs far fewer).
 NEWTON_MAX_ITER = 100
-
-
-class ConvergenceWarning(RuntimeWarning):
-    """Damped Newton did not meet its tolerance within the iteration cap."""
 
 
 @dataclass(frozen=True)
@@ -80,9 +80,10 @@ def logit_prior(mean: FloatArray, cov: FloatArray, x: FloatArray, n_labels: int)
 class LogitSolution:
     """Result of :func:`solve_logits` for a flat batch of ``B`` problems over ``P`` priors.
 
-    z : (B, F) modes; sz : (B, F, F) Laplace covariances; p0 : (P, F, F) prior precisions;
-    log_evidence : (B,) ``log C``; kl : (B,) ``KL(N(z, sz) || N(m0, s0))``;
-    iterations : (B,) Newton iterations used.
+    z : (B, F) modes; sz : (B, F, F) Laplace covariances (or (0, F, F)); p0 : (P, F, F) prior
+    precisions; log_evidence : (B,) ``log C``; kl : (B,) ``KL(N(z, sz) || N(m0, s0))``;
+    iterations : (B,) Newton iterations used; status : (B,) int8 codes of
+    :class:`LaplaceStatus`.
     """
 
     z: FloatArray
@@ -91,6 +92,12 @@ class LogitSolution:
     log_evidence: FloatArray
     kl: FloatArray
     iterations: IntArray
+    status: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Bool array (B,): True where the status is not MAX_ITER."""
+        return np.asarray(self.status != LaplaceStatus.MAX_ITER)
 
 
 def solve_logits(
@@ -100,58 +107,98 @@ def solve_logits(
     prior_index: IntArray,
     labels: IntArray,
     want_cov: bool = True,
-    warm_from: IntArray | None = None,
+    warm: np.ndarray | None = None,
 ) -> LogitSolution:
     """Run the compiled Newton kernel on ``P`` logit priors and ``B`` (prior, label) problems.
 
     m0 (P, F), s0 (P, F, F), degenerate (P,) bool; prior_index (B,), labels (B,).
     Degenerate priors (``x = 0``) get the exact answer: the prior back, ``C = 1/F``, KL 0.
-    ``want_cov=False`` skips the Laplace covariances (``sz`` is then empty). ``warm_from``
-    (B,): for each problem an earlier problem whose mode displacement starts its Newton
-    iterations, or -1 (the default for all: start at ``m0``); the result does not depend on
-    it beyond the solver tolerance.
+    ``want_cov=False`` skips the Laplace covariances (``sz`` is then empty). ``warm`` (B,)
+    bool: True where a problem starts from the mode displacement of the problem before it
+    (consecutive problems with similar priors converge in fewer steps); the default starts
+    every problem at ``m0``. The result does not depend on it beyond the solver tolerance.
+
+    Raises ValueError when a logit prior covariance is not positive definite and
+    FloatingPointError when a Hessian at the mode is not (instead of returning NaN); warns
+    with :class:`ConvergenceWarning` for MAX_ITER problems.
     """
-    n_labels = m0.shape[-1]
-    s0_safe = np.where(degenerate[:, None, None], np.eye(n_labels), s0)
-    z, sz, p0, log_ev, kl, _quad, status = laplace_logits_kernel(
-        np.ascontiguousarray(m0, dtype=np.float64),
-        np.ascontiguousarray(s0_safe, dtype=np.float64),
-        np.ascontiguousarray(prior_index, dtype=np.int64),
-        np.ascontiguousarray(labels, dtype=np.int64),
-        (
-            np.full(len(labels), -1, dtype=np.int64)
-            if warm_from is None
-            else np.ascontiguousarray(warm_from, dtype=np.int64)
-        ),
-        NEWTON_TOL,
-        NEWTON_MAX_ITER,
-        bool(want_cov),
+    n_prob = len(labels)
+    sol = LogitSolution(
+        *laplace_logits_kernel(
+            _writable(m0, np.float64),
+            _writable(s0, np.float64),
+            _writable(degenerate, np.bool_),
+            _writable(prior_index, np.int64),
+            _writable(labels, np.int64),
+            np.zeros(n_prob, dtype=np.bool_) if warm is None else _writable(warm, np.bool_),
+            NEWTON_TOL,
+            NEWTON_MAX_ITER,
+            bool(want_cov),
+            LANES,
+        )
     )
-    if np.any(status == -1):
+    _raise_or_warn(sol.status)
+    return sol
+
+
+def _writable(arr: Any, dtype: Any) -> np.ndarray:
+    """C-contiguous, writable (one compiled signature for the kernel) array of ``dtype``."""
+    return np.require(arr, dtype=dtype, requirements=["C", "W"])
+
+
+def _raise_or_warn(status: np.ndarray) -> None:
+    """The errors and the warning of :func:`solve_logits` (see there)."""
+    if np.any(status == LaplaceStatus.PRIOR_NOT_PD):
         raise ValueError(
             "cov must be positive definite: the logit covariance A Sigma A^T of a mixand "
             "is not (the covariance is singular along the context direction)"
         )
-    if not (np.all(np.isfinite(log_ev)) and np.all(np.isfinite(kl))):
+    if np.any(status == LaplaceStatus.HESSIAN_NOT_PD):
         raise FloatingPointError(
             "Laplace solve failed: the Hessian at the mode is not positive definite in double "
             "precision (the logit prior covariance is too ill-conditioned); refusing to return "
             "NaN"
         )
-    if np.any(status == -2):
+    n_bad = int(np.sum(status == LaplaceStatus.MAX_ITER))
+    if n_bad:
         warnings.warn(
-            f"Laplace Newton solve did not converge for {int(np.sum(status == -2))} problem(s)",
+            f"Laplace Newton solve did not converge for {n_bad} problem(s)",
             ConvergenceWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
-    deg = degenerate[prior_index]
-    if np.any(deg):
-        z[deg] = m0[prior_index[deg]]
-        if want_cov:
-            sz[deg] = s0[prior_index[deg]]
-        log_ev[deg] = -np.log(n_labels)
-        kl[deg] = 0.0
-    return LogitSolution(z, sz, p0, log_ev, kl, status)
+
+
+def solve_outcomes(
+    means: Sequence[FloatArray], covs: Sequence[FloatArray], xs: FloatArray, n_labels: int
+) -> tuple[FloatArray, FloatArray]:
+    r"""Laplace solves of every mixand of K beliefs for every outcome, as the EFE needs them.
+
+    means[k] (M_k, d), covs[k] (M_k, d, d), xs (K, C). Returns log_evidence (P, F) =
+    :math:`\log\mathcal{C}_u(o)` and kl (P, F) = :math:`\mathrm{KL}_u(o)` (between the logit
+    posterior and prior), one row per mixand, arms in order (``P = sum_k M_k``). The logit
+    prior of each mixand is computed once and shared by its F outcomes; the solve of
+    (arm k, outcome o, mixand u) starts from the mode displacement of (k, o, u - 1).
+    """
+    n_mix = np.array([m.shape[0] for m in means], dtype=np.int64)
+    n_prior = int(n_mix.sum())
+    m0 = np.empty((n_prior, n_labels))
+    s0 = np.empty((n_prior, n_labels, n_labels))
+    degenerate = np.empty(n_prior, dtype=np.bool_)
+    start = 0
+    for mu, sig, x, m in zip(means, covs, xs, n_mix, strict=True):
+        degenerate[start : start + m] = logit_moments_into(mu, sig, x, m0, s0, start)
+        start += m
+    # problems ordered (arm, outcome, mixand): chains of one (arm, outcome) over its mixands
+    first = np.repeat(np.cumsum(n_mix) - n_mix, n_mix * n_labels)
+    within = np.concatenate([np.tile(np.arange(m), n_labels) for m in n_mix])
+    labels = np.concatenate([np.repeat(np.arange(n_labels), m) for m in n_mix])
+    prior_index = first + within
+    sol = solve_logits(m0, s0, degenerate, prior_index, labels, want_cov=False, warm=within > 0)
+    log_c = np.empty((n_prior, n_labels))
+    kl = np.empty((n_prior, n_labels))
+    log_c[prior_index, labels] = sol.log_evidence
+    kl[prior_index, labels] = sol.kl
+    return log_c, kl
 
 
 def lift(
@@ -177,9 +224,7 @@ def lift(
     return post_mean, symmetrize(post_cov)
 
 
-def laplace_update(
-    mean: Any, cov: Any, x: Any, label: Any
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+def laplace_update(mean: Any, cov: Any, x: Any, label: Any) -> LaplaceResult:
     r"""Laplace posterior of ``N(mean, cov)`` after observing ``label`` under context ``x``.
 
     Parameters
@@ -198,14 +243,12 @@ def laplace_update(
 
     Returns
     -------
-    post_mean : (..., d)
-        :math:`\mu'`.
-    post_cov : (..., d, d)
-        :math:`\Sigma'`.
-    log_evidence : (...)
-        :math:`\log \mathcal{C} \approx \log \int p(o=f\mid\theta)`
-        :math:`\mathcal{N}(\theta;\mu,\Sigma)d\theta`
-        (Laplace). ``x = 0`` gives the prior back and ``log(1/F)``.
+    LaplaceResult
+        ``mean`` (..., d) :math:`\mu'`; ``cov`` (..., d, d) :math:`\Sigma'`;
+        ``log_evidence`` (...) :math:`\log \mathcal{C} \approx \log \int p(o=f\mid\theta)`
+        :math:`\mathcal{N}(\theta;\mu,\Sigma)d\theta` (Laplace); ``iterations`` (...) and
+        ``status`` (...) (:class:`LaplaceStatus`). ``x = 0`` gives the prior back, ``log(1/F)``
+        and status DEGENERATE.
     """
     from .._validate import check_spd
 
@@ -234,19 +277,26 @@ def laplace_update(
     sig_b = np.broadcast_to(sig, (*batch, d, d)).reshape(n, d, d)
     ctx_b = np.broadcast_to(ctx, (*batch, ctx.shape[-1])).reshape(n, -1)
     lab_b = np.broadcast_to(lab, batch).reshape(n)
-    post_mean, post_cov, log_ev = _laplace_flat(mu_b, sig_b, ctx_b, lab_b, n_labels)
-    return (
-        post_mean.reshape(*batch, d),
-        post_cov.reshape(*batch, d, d),
-        log_ev.reshape(batch),
+    res = laplace_batch(mu_b, sig_b, ctx_b, lab_b, n_labels)
+    return LaplaceResult(
+        mean=res.mean.reshape(*batch, d),
+        cov=res.cov.reshape(*batch, d, d),
+        log_evidence=res.log_evidence.reshape(batch),
+        iterations=res.iterations.reshape(batch),
+        status=res.status.reshape(batch),
     )
 
 
-def _laplace_flat(
+def laplace_batch(
     mean: FloatArray, cov: FloatArray, x: FloatArray, labels: IntArray, n_labels: int
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Unvalidated flat-batch Laplace update: mean (B, d), cov (B, d, d), x (B, C) or (C,),
-    labels (B,). Returns post_mean (B, d), post_cov (B, d, d), log_evidence (B,)."""
+) -> LaplaceResult:
+    """Unvalidated flat-batch Laplace update (the form the fusion rules call).
+
+    mean (B, d), cov (B, d, d), x (B, C) or (C,), labels (B,) in ``0..n_labels-1``, with
+    ``d = C * n_labels``; inputs are trusted (see :func:`laplace_update` for the checked,
+    broadcasting form). Returns a :class:`LaplaceResult` with mean (B, d), cov (B, d, d),
+    log_evidence, iterations and status (B,). Raises and warns as :func:`solve_logits`.
+    """
     n = mean.shape[0]
     prior = logit_prior(mean, cov, x, n_labels)
     prior = LogitPrior(
@@ -257,4 +307,10 @@ def _laplace_flat(
     )
     sol = solve_logits(prior.m0, prior.s0, prior.degenerate, np.arange(n), labels)
     post_mean, post_cov = lift(mean, cov, prior, sol.z, sol.sz, sol.p0)
-    return post_mean, post_cov, sol.log_evidence
+    return LaplaceResult(
+        mean=post_mean,
+        cov=post_cov,
+        log_evidence=sol.log_evidence,
+        iterations=sol.iterations,
+        status=sol.status,
+    )

@@ -1,0 +1,297 @@
+"""Compiled small dense linear algebra over many problems at once ("lanes").
+
+Layout: structure of arrays with the problem index last. A batch of ``L`` problems (``L`` a
+multiple of :data:`._simd.VW`) holds a matrix as ``(n, n, L)``, a vector as ``(n, L)`` and a
+scalar per problem as ``(L,)``, all C-contiguous. Each helper works on the first ``w`` lanes,
+rounded up to whole vectors of ``VW`` lanes (the extra lanes of the last vector are computed
+too and must hold finite data), one vector of lanes at a time with the scalar algorithm's
+loops inside, so accumulators stay in registers. Every lane performs exactly the scalar
+operations of the one-problem-at-a-time algorithm, in the same order: a lane's result is
+bitwise the same whatever ``w`` and whichever lane it runs in.
+
+Only the lower triangle of a symmetric input is read; a lower-triangular output leaves its
+strict upper triangle unwritten.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+from .._validate import FloatArray
+from ._simd import VW, vabs, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
+
+_JIT = {"cache": True, "error_model": "numpy"}
+_INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
+
+
+def _bits_as_float_typing(typingctx, bits):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """Reinterpret an int64 bit pattern as a float64."""
+    if bits != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
+
+
+_bits_as_float: Any = intrinsic(_bits_as_float_typing)
+_LOG2E = 1.4426950408889634
+# ln 2 split so that k * _LN2_HI is exact for |k| < 2**21 (fdlibm's constants).
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+# Adding and subtracting 1.5 * 2**52 rounds a double of magnitude < 2**51 to an integer.
+_SHIFTER = 6755399441055744.0
+#: Below this exp(x) < 3.3e-308 is returned as 0 (it cannot change a sum that contains 1).
+EXP_LOW = -708.0
+#: Above this exp(x) is returned as inf.
+EXP_HIGH = 709.0
+# 1 / j! for the Taylor polynomial of exp on |r| <= ln(2)/2 (truncation error < 4.2e-18).
+_C2, _C3, _C4, _C5 = 1 / 2, 1 / 6, 1 / 24, 1 / 120
+_C6, _C7, _C8, _C9 = 1 / 720, 1 / 5040, 1 / 40320, 1 / 362880
+_C10, _C11, _C12, _C13 = 1 / 3628800, 1 / 39916800, 1 / 479001600, 1 / 6227020800
+
+
+@njit(**_INLINE)
+def exp(x: float) -> float:  # pragma: no cover - compiled
+    """``exp(x)``, the scalar twin of :func:`vexp` (bitwise the same per lane).
+
+    ``exp(x) = 2^k exp(r)``, ``k = round(x / ln 2)``, ``|r| <= ln(2)/2`` (Cody-Waite reduction),
+    ``exp(r)`` by its Taylor polynomial of degree 13 (Horner). Within 1 ulp of the correctly
+    rounded value for ``EXP_LOW <= x <= EXP_HIGH`` (measured); ``exp(0) = 1`` exactly; 0 below
+    ``EXP_LOW``, inf above ``EXP_HIGH``, NaN for NaN.
+    """
+    xc = EXP_LOW if x < EXP_LOW else x
+    xc = EXP_HIGH if xc > EXP_HIGH else xc
+    kf = (xc * _LOG2E + _SHIFTER) - _SHIFTER
+    r = (xc - kf * _LN2_HI) - kf * _LN2_LO
+    poly = _C12 + r * _C13
+    poly = _C11 + r * poly
+    poly = _C10 + r * poly
+    poly = _C9 + r * poly
+    poly = _C8 + r * poly
+    poly = _C7 + r * poly
+    poly = _C6 + r * poly
+    poly = _C5 + r * poly
+    poly = _C4 + r * poly
+    poly = _C3 + r * poly
+    poly = _C2 + r * poly
+    poly = 1.0 + r * poly
+    poly = 1.0 + r * poly
+    y = poly * _bits_as_float((np.int64(kf) + 1023) << 52)
+    y = 0.0 if x < EXP_LOW else y
+    return np.inf if x > EXP_HIGH else y
+
+
+@njit(**_INLINE)
+def vexp(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """:func:`exp` on a vector, lane by lane."""
+    low, high = vsplat(EXP_LOW), vsplat(EXP_HIGH)
+    xc = where_lt(x, low, low, x)
+    xc = where_gt(xc, high, high, xc)
+    shifter = vsplat(_SHIFTER)
+    kf = (xc * vsplat(_LOG2E) + shifter) - shifter
+    r = (xc - kf * vsplat(_LN2_HI)) - kf * vsplat(_LN2_LO)
+    poly = vsplat(_C12) + r * vsplat(_C13)
+    poly = vsplat(_C11) + r * poly
+    poly = vsplat(_C10) + r * poly
+    poly = vsplat(_C9) + r * poly
+    poly = vsplat(_C8) + r * poly
+    poly = vsplat(_C7) + r * poly
+    poly = vsplat(_C6) + r * poly
+    poly = vsplat(_C5) + r * poly
+    poly = vsplat(_C4) + r * poly
+    poly = vsplat(_C3) + r * poly
+    poly = vsplat(_C2) + r * poly
+    one = vsplat(1.0)
+    poly = one + r * poly
+    poly = one + r * poly
+    y = poly * vpow2(kf)
+    y = where_lt(x, low, vsplat(0.0), y)
+    return where_gt(x, high, vsplat(np.inf), y)
+
+
+@njit(**_JIT)
+def lane_softmax(z: FloatArray, e: FloatArray, l: int) -> tuple[float, float]:  # pragma: no cover
+    """One lane of :func:`softmax`, the same operations: fills ``e[:, l]``, returns
+    ``(tot, lse)``."""
+    n = z.shape[0]
+    mx = z[0, l]
+    for i in range(1, n):
+        zi = z[i, l]
+        mx = zi if zi > mx else mx
+    tot = 0.0
+    for i in range(n):
+        v = exp(z[i, l] - mx)
+        e[i, l] = v
+        tot += v
+    return tot, mx + np.log(tot)
+
+
+@njit(**_JIT)
+def softmax(
+    z: FloatArray, e: FloatArray, tot: FloatArray, lse: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """Per lane: ``e = exp(z - max z)`` (n, L), ``tot = sum e`` and ``lse = logsumexp(z)``
+    (L,). The softmax is ``e / tot``; the largest entry of ``e`` is exactly 1."""
+    n, n_lanes = z.shape
+    for c in range(0, w, VW):
+        mx = vload(z, c)
+        for i in range(1, n):
+            zi = vload(z, i * n_lanes + c)
+            mx = where_gt(zi, mx, zi, mx)
+        t = vsplat(0.0)
+        for i in range(n):
+            v = vexp(vload(z, i * n_lanes + c) - mx)
+            vstore(e, i * n_lanes + c, v)
+            t = t + v
+        vstore(tot, c, t)
+        vstore(lse, c, mx)
+    for l in range(w):
+        lse[l] += np.log(tot[l])
+
+
+@njit(**_JIT)
+def cholesky(
+    a: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """Lower Cholesky factors ``low`` (n, n, L) of ``a`` (n, n, L, lower triangle read) and
+    the reciprocals ``dinv`` (n, L) of their diagonals. ``ok`` (L,) is set to 0.0 for a lane
+    whose matrix is not positive definite (a pivot <= 0 or NaN; that lane's factor is then
+    garbage) and left as it was otherwise. ``low`` may be ``a`` (factorisation in place)."""
+    n, n_lanes = a.shape[0], a.shape[2]
+    zero, one = vsplat(0.0), vsplat(1.0)
+    for c in range(0, w, VW):
+        for j in range(n):
+            for i in range(j, n):
+                acc = vload(a, (i * n + j) * n_lanes + c)
+                for k in range(j):
+                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
+                        low, (j * n + k) * n_lanes + c
+                    )
+                if i == j:
+                    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
+                    d = vsqrt(acc)
+                    vstore(low, (j * n + j) * n_lanes + c, d)
+                    vstore(dinv, j * n_lanes + c, one / d)
+                else:
+                    vstore(low, (i * n + j) * n_lanes + c, acc * vload(dinv, j * n_lanes + c))
+
+
+@njit(**_JIT)
+def cho_solve(
+    low: FloatArray, dinv: FloatArray, b: FloatArray, x: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``x = (L L')^-1 b`` per lane: forward then back substitution. b, x (n, L); ``x`` may
+    be ``b``."""
+    n, n_lanes = b.shape
+    for c in range(0, w, VW):
+        for i in range(n):
+            acc = vload(b, i * n_lanes + c)
+            for k in range(i):
+                acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(x, k * n_lanes + c)
+            vstore(x, i * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
+        for i in range(n - 1, -1, -1):
+            acc = vload(x, i * n_lanes + c)
+            for k in range(i + 1, n):
+                acc = acc - vload(low, (k * n + i) * n_lanes + c) * vload(x, k * n_lanes + c)
+            vstore(x, i * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
+
+
+@njit(**_JIT)
+def tri_inverse(
+    low: FloatArray, dinv: FloatArray, out: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``out = L^-1`` per lane (lower triangular; strict upper triangle not written)."""
+    n, n_lanes = low.shape[0], low.shape[2]
+    for c in range(0, w, VW):
+        for j in range(n):
+            vstore(out, (j * n + j) * n_lanes + c, vload(dinv, j * n_lanes + c))
+            for i in range(j + 1, n):
+                acc = vsplat(0.0)
+                for k in range(j, i):
+                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
+                        out, (k * n + j) * n_lanes + c
+                    )
+                vstore(out, (i * n + j) * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
+
+
+@njit(**_JIT)
+def gram_lower(li: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+    """``out = Li' Li`` per lane, for lower-triangular ``Li`` (both triangles written). With
+    ``Li = L^-1`` this is ``(L L')^-1``."""
+    n, n_lanes = li.shape[0], li.shape[2]
+    for c in range(0, w, VW):
+        for i in range(n):
+            for j in range(i + 1):
+                acc = vsplat(0.0)
+                for k in range(i, n):
+                    acc = acc + vload(li, (k * n + i) * n_lanes + c) * vload(
+                        li, (k * n + j) * n_lanes + c
+                    )
+                vstore(out, (i * n + j) * n_lanes + c, acc)
+                vstore(out, (j * n + i) * n_lanes + c, acc)
+
+
+@njit(**_JIT)
+def cho_inverse(
+    low: FloatArray, dinv: FloatArray, out: FloatArray, work: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``out = (L L')^-1`` per lane (symmetric, both triangles), via ``work = L^-1``."""
+    tri_inverse(low, dinv, work, w)
+    gram_lower(work, out, w)
+
+
+@njit(**_JIT)
+def log_det(low: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+    """``out = log det(L L') = 2 sum_i log L_ii`` per lane (L,)."""
+    n = low.shape[0]
+    for l in range(w):
+        s = 0.0
+        for i in range(n):
+            s += np.log(low[i, i, l])
+        out[l] = 2.0 * s
+
+
+@njit(**_JIT)
+def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # pragma: no cover
+    """``y = A x`` per lane for a symmetric A (n, n, L) of which only the lower triangle is
+    read: ``y_i = sum_k A_ik x_k`` in the order k = 0..n-1, ``A_ik = A_ki`` for k > i."""
+    n, n_lanes = x.shape
+    for c in range(0, w, VW):
+        for i in range(n):
+            acc = vsplat(0.0)
+            for k in range(i + 1):
+                acc = acc + vload(a, (i * n + k) * n_lanes + c) * vload(x, k * n_lanes + c)
+            for k in range(i + 1, n):
+                acc = acc + vload(a, (k * n + i) * n_lanes + c) * vload(x, k * n_lanes + c)
+            vstore(y, i * n_lanes + c, acc)
+
+
+@njit(**_JIT)
+def lane_count(w: int) -> int:  # pragma: no cover - compiled
+    """Lanes to allocate for ``w`` problems: ``w`` rounded up to a multiple of ``VW``."""
+    return ((max(w, 1) + VW - 1) // VW) * VW
+
+
+__all__ = [
+    "VW",
+    "cho_inverse",
+    "cho_solve",
+    "cholesky",
+    "exp",
+    "gram_lower",
+    "lane_count",
+    "lane_softmax",
+    "log_det",
+    "softmax",
+    "sym_matvec",
+    "tri_inverse",
+    "vabs",
+    "vexp",
+]

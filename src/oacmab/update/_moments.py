@@ -1,0 +1,48 @@
+"""Compiled logit-prior moments: ``m0 = A mu``, ``S0 = A Sigma A'`` with ``A = x' (x) I_F``."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .._validate import FloatArray
+
+
+@njit(cache=True, error_model="numpy")
+def logit_moments_into(
+    means: FloatArray, covs: FloatArray, x: FloatArray, m0: FloatArray, s0: FloatArray, start: int
+) -> bool:  # pragma: no cover - compiled
+    """Logit prior of M mixands under one context, written to rows ``start .. start+M-1``.
+
+    means (M, d), covs (M, d, d), x (C,) with d = C F; m0 (P, F), s0 (P, F, F) outputs.
+    ``m0[f] = sum_c x_c mu[cF+f]``; ``S0[f, g] = sum_a sum_c x_a x_c Sigma[aF+f, cF+g]``,
+    symmetrised as ``(S0 + S0') / 2``. Returns True when ``x = 0`` (degenerate).
+    """
+    n_mix = means.shape[0]
+    n_ctx = x.shape[0]
+    n = means.shape[1] // n_ctx
+    degenerate = True
+    for c in range(n_ctx):
+        if x[c] != 0.0:
+            degenerate = False
+    for u in range(n_mix):
+        row = start + u
+        for f in range(n):
+            s = 0.0
+            for c in range(n_ctx):
+                s += x[c] * means[u, c * n + f]
+            m0[row, f] = s
+        for f in range(n):
+            for g in range(n):
+                s = 0.0
+                for a in range(n_ctx):
+                    t = 0.0
+                    for c in range(n_ctx):
+                        t += covs[u, a * n + f, c * n + g] * x[c]
+                    s += x[a] * t
+                s0[row, f, g] = s
+        for f in range(n):
+            for g in range(f):
+                v = 0.5 * (s0[row, f, g] + s0[row, g, f])
+                s0[row, f, g] = v
+                s0[row, g, f] = v
+    return degenerate
