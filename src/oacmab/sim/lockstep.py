@@ -214,9 +214,15 @@ class _World:
         )
 
 
-def _frame(parts: list[dict[str, Any]], names: list[str]) -> pd.DataFrame:
-    """One table from the agents' column dicts (in agent order), built once."""
-    return pd.DataFrame({c: np.concatenate([p[c] for p in parts]) for c in names}, columns=names)
+def _frame(
+    parts: list[dict[str, Any]], names: list[str], strings: tuple[str, ...] = ()
+) -> pd.DataFrame:
+    """One table from the agents' column dicts (in agent order), built once; the columns in
+    ``strings`` get pandas' string dtype even when empty (``astype("str")`` in simulate)."""
+    data: dict[str, Any] = {c: np.concatenate([p[c] for p in parts]) for c in names}
+    for c in strings:
+        data[c] = pd.array(data[c], dtype="str")
+    return pd.DataFrame(data, columns=names)
 
 
 def _result(world: _World, steps: list[dict[str, Any]], reports: list[dict[str, Any]]) -> SimResult:
@@ -225,7 +231,7 @@ def _result(world: _World, steps: list[dict[str, Any]], reports: list[dict[str, 
     sites = world.sites
     return SimResult(
         steps=_frame(steps, STEP_COLUMNS),
-        reports=_frame(reports, REPORT_COLUMNS).astype({"reporter": "str"}),
+        reports=_frame(reports, REPORT_COLUMNS, strings=("reporter",)),
         psi=sites.psi,
         scenario=sites,
         beliefs={},
