@@ -22,6 +22,7 @@ from .stats import (
     final_regret_table,
     regret_curves,
     representative_run,
+    standard_error,
     two_means_split,
 )
 
@@ -45,5 +46,6 @@ __all__ = [
     "holm_family",
     "regret_curves",
     "representative_run",
+    "standard_error",
     "two_means_split",
 ]

@@ -24,16 +24,14 @@ from typing import Literal
 import numpy as np
 from scipy import stats
 
+from .stats import standard_error
+
 Direction = Literal["less", "greater"]
 
 HELD_SIGNIFICANT = "held (significant)"
 HELD_SIGN = "held in sign only"
 NOT_HELD = "did not hold"
 ALPHA = 0.05
-
-
-def _se(x: np.ndarray) -> float:
-    return float(np.std(x, ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
 
 
 @dataclass(frozen=True)
@@ -100,7 +98,7 @@ def directional_test(
             raise ValueError(f"paired samples need the same 1-D shape, got {xa.shape}, {xb.shape}")
         d = xa - xb
         diff_mean = float(d.mean()) if d.size else float("nan")
-        diff_se = _se(d)
+        diff_se = standard_error(d)
         if d.size > 1 and np.any(d != 0):
             p_rank = float(stats.wilcoxon(xa, xb, alternative=direction).pvalue)
             p_t = (
@@ -112,7 +110,7 @@ def directional_test(
             p_t = p_rank = float("nan")
     else:
         diff_mean = float(xa.mean() - xb.mean())
-        diff_se = float(np.hypot(_se(xa), _se(xb)))
+        diff_se = float(np.hypot(standard_error(xa), standard_error(xb)))
         if xa.size > 1 and xb.size > 1:
             p_t = float(stats.ttest_ind(xa, xb, equal_var=False, alternative=direction).pvalue)
             p_rank = float(stats.mannwhitneyu(xa, xb, alternative=direction).pvalue)
@@ -125,9 +123,9 @@ def directional_test(
         n_a=int(xa.size),
         n_b=int(xb.size),
         mean_a=float(xa.mean()) if xa.size else float("nan"),
-        se_a=_se(xa),
+        se_a=standard_error(xa),
         mean_b=float(xb.mean()) if xb.size else float("nan"),
-        se_b=_se(xb),
+        se_b=standard_error(xb),
         diff_mean=diff_mean,
         diff_se=diff_se,
         p_t=p_t,

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 from scipy import stats
 
 
@@ -19,21 +20,26 @@ def final_regret(steps: pd.DataFrame) -> pd.DataFrame:
     return last[["scenario", "agent", "run", "t", "regret"]].reset_index(drop=True)
 
 
-def _sem(x: pd.Series) -> float:
-    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+def standard_error(x: ArrayLike) -> float:
+    """The standard error of the mean, sample s.d. / sqrt(n) (``scipy.stats.sem``); NaN for
+    fewer than two values. The one implementation every table and figure uses."""
+    values = np.asarray(x, dtype=float)
+    return float(stats.sem(values)) if values.size > 1 else float("nan")
 
 
 def final_regret_table(steps: pd.DataFrame) -> pd.DataFrame:
     """Final regret mean, standard error and n per (scenario, agent)."""
     fin = final_regret(steps)
-    out = fin.groupby(["scenario", "agent"], sort=True).regret.agg(mean="mean", se=_sem, n="size")
+    out = fin.groupby(["scenario", "agent"], sort=True).regret.agg(
+        mean="mean", se=standard_error, n="size"
+    )
     return out.reset_index()
 
 
 def regret_curves(steps: pd.DataFrame) -> pd.DataFrame:
     """Mean cumulative regret and its standard error per (scenario, agent, t)."""
     out = steps.groupby(["scenario", "agent", "t"], sort=True).regret.agg(
-        mean="mean", se=_sem, n="size"
+        mean="mean", se=standard_error, n="size"
     )
     return out.reset_index()
 
@@ -88,11 +94,11 @@ def compare_final(steps: pd.DataFrame, scenario: str, a: str, b: str) -> Compari
         b=b,
         n=len(pair),
         mean_a=float(pair[a].mean()),
-        se_a=_sem(pair[a]),
+        se_a=standard_error(pair[a]),
         mean_b=float(pair[b].mean()),
-        se_b=_sem(pair[b]),
+        se_b=standard_error(pair[b]),
         diff_mean=float(diff.mean()),
-        diff_se=_sem(diff),
+        diff_se=standard_error(diff),
         p_value=p,
     )
 

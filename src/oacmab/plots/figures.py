@@ -385,8 +385,8 @@ def plot_asymptotic(steps: pd.DataFrame, aif: str, ts: str) -> Figure:
         if len(runs) == 0:
             continue
         sub = a[a.run.isin(runs)]
-        cur = sub.groupby("t").regret.agg(["mean", "std", "size"]).reset_index()
-        cur["se"] = cur["std"] / np.sqrt(cur["size"])
+        cur = sub.groupby("t").regret.agg(["mean", "sem"]).reset_index()
+        cur = cur.rename(columns={"sem": "se"})
         _band(ax, cur, color=color, lw=0.9, ls="-", label=f"{name} (n={len(runs)})")
     ax.set_xlabel("iteration $t$")
     ax.set_ylabel("cumulative regret")

@@ -15,13 +15,14 @@ only", "did not hold".
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from ..analysis import standard_error
 
 #: The reporters experiment's scientists: (name, true FP), equal shares.
 REPORTERS = (("ana", 0.1), ("ben", 0.4), ("cleo", 0.8))
@@ -149,7 +150,7 @@ def paired_test(better: np.ndarray, worse: np.ndarray) -> tuple[float, float, fl
     diff = np.asarray(worse, dtype=float) - np.asarray(better, dtype=float)
     n = diff.shape[0]
     mean = float(diff.mean())
-    se = float(diff.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
+    se = standard_error(diff)
     if n < 2 or se == 0.0:
         p = 0.0 if mean > 0 else 1.0
     else:

@@ -39,6 +39,7 @@ from ..analysis import (
     gaussian_mixture_bic,
     holm_family,
     representative_run,
+    standard_error,
     two_means_split,
 )
 from .experiments import EXPERIMENTS, HUMAN_BENEFIT_POLICIES
@@ -300,7 +301,7 @@ def s_k5_competitive(data: dict[str, Any], number: int) -> list[str]:
         pair = wide[["aif/psda", best]].dropna()
         m = (pair[best] - pair["aif/psda"]).to_numpy()
         margins[scen] = m
-        se = float(np.std(m, ddof=1) / np.sqrt(m.size)) if m.size > 1 else float("nan")
+        se = standard_error(m)
         table.append(
             f"| {scen} | {_fmt(pair['aif/psda'].mean(), pair['aif/psda'].sem())} | "
             f"{NAMES[best.split('/')[0]]} | {_fmt(pair[best].mean(), pair[best].sem())} | "
