@@ -14,7 +14,6 @@ depends only on the mission seed, the step and the beliefs, and a replay reprodu
 from __future__ import annotations
 
 import hashlib
-import importlib
 import inspect
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -22,97 +21,55 @@ from typing import Any, cast
 import numpy as np
 from scipy.special import softmax
 
-from ..agent import Agent
+from ..agent import Agent, IsotropicPrior, Preference
+from ..fusion import FUSIONS, REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
+from ..policy import POLICIES, Policy
+from ..reduction import REDUCERS
 from .mission import MissionSpec
 
 __all__ = ["MissionState", "build_agent", "decide", "decision_rng", "psi_summary"]
 
 
-def make_policy(spec: MissionSpec) -> Any:
+def make_policy(spec: MissionSpec) -> Policy:
     """The mission's policy component (its parameters validated by the library)."""
-    if hasattr(Agent, "decide"):
-        policy_mod: Any = importlib.import_module("oacmab.policy")
-        return policy_mod.POLICIES.create(spec.policy.name, **spec.policy.params)
-    agent_mod: Any = importlib.import_module("oacmab.agent")
-    return agent_mod.POLICIES[spec.policy.name](**spec.policy.params)
+    return cast(Policy, POLICIES.create(spec.policy.name, **spec.policy.params))
 
 
 def make_reporters(spec: MissionSpec, only: str | None = None) -> dict[str, Any]:
     """The declared reporters (token users) as the library's reporter components."""
-    if not spec.reporters:
-        return {}
-    if not hasattr(Agent, "decide"):
-        raise ValueError("this version of the library has no reporters")
-    fusion_mod: Any = importlib.import_module("oacmab.fusion")
     return {
-        user: fusion_mod.REPORTERS.create(r.name, **r.params)
+        user: REPORTERS.create(r.name, **r.params)
         for user, r in spec.reporters.items()
         if only is None or user == only
     }
 
 
 def build_agent(spec: MissionSpec) -> Agent:
-    """The library agent of a mission, with every site at its prior.
-
-    Works with the component API (``Agent(..., policy=..., fusion=PSDA(fp_rate), reducer=
-    Runnalls(max_components), prior=IsotropicPrior(...), preference=Preference(...))``) and
-    with the older string-typed one.
-    """
-    contexts = np.asarray(spec.contexts, dtype=float)
-    if hasattr(Agent, "decide"):
-        fusion_mod: Any = importlib.import_module("oacmab.fusion")
-        reduction_mod: Any = importlib.import_module("oacmab.reduction")
-        settings: Any = importlib.import_module("oacmab.agent.settings")
-        fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
-        extra: dict[str, Any] = {"reporters": make_reporters(spec)} if spec.reporters else {}
-        make_new: Any = Agent
-        return cast(
-            Agent,
-            make_new(
-                contexts,
-                spec.n_labels,
-                spec.preferred_index,
-                policy=make_policy(spec),
-                fusion=fusion_mod.FUSIONS.create(spec.fusion.name, **fusion_params),
-                reducer=reduction_mod.REDUCERS.create(
-                    spec.reduction.name, max_components=spec.reduction.max_components
-                ),
-                prior=settings.IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
-                preference=settings.Preference(epsilon=spec.preference_epsilon),
-                **extra,
-            ),
-        )
-    agent_mod: Any = importlib.import_module("oacmab.agent")
-    policy = make_policy(spec)
-    dim = spec.n_context * spec.n_labels
-    make: Any = Agent
-    return cast(
-        Agent,
-        make(
-            contexts,
-            spec.n_labels,
-            spec.preferred_index,
-            policy,
-            fusion=spec.fusion.name,
-            fp_rate=spec.fusion.fp_rate,
-            prior=agent_mod.default_prior(dim, spec.prior.mean, spec.prior.cov_scale),
-            reduction=spec.reduction.name,
-            max_components=spec.reduction.max_components,
-            preference_epsilon=spec.preference_epsilon,
-        ),
+    """The library agent of a mission, with every site at its prior."""
+    fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
+    return Agent(
+        np.asarray(spec.contexts, dtype=float),
+        spec.n_labels,
+        spec.preferred_index,
+        policy=make_policy(spec),
+        fusion=FUSIONS.create(spec.fusion.name, **fusion_params),
+        reducer=REDUCERS.create(spec.reduction.name, max_components=spec.reduction.max_components),
+        prior=IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
+        preference=Preference(epsilon=spec.preference_epsilon),
+        reporters=make_reporters(spec) or None,
     )
 
 
 def supports_negative() -> bool:
-    """Whether the library fuses negative reports (``Agent.report(..., negative=True)``)."""
+    """Whether the library fuses negative reports (it does since issue 10; kept for the API's
+    422 path, which a library without them would take)."""
     return "negative" in inspect.signature(Agent.report).parameters
 
 
-def gamma1_of(result: Any) -> float | None:
-    """PSDA's gamma1 from what ``Agent.report`` returns (an info record, or the float)."""
-    g = getattr(result, "gamma1", result)
-    return None if g is None else float(g)
+def gamma1_of(result: FusionInfo) -> float | None:
+    """PSDA's gamma1 of a fused report (None for the other fusion rules)."""
+    return None if result.gamma1 is None else float(result.gamma1)
 
 
 def decision_rng(seed: int, step: int) -> np.random.Generator:
@@ -121,28 +78,11 @@ def decision_rng(seed: int, step: int) -> np.random.Generator:
 
 
 def decide(agent: Agent, rng: np.random.Generator) -> tuple[int, np.ndarray]:
-    """The next site and the policy's scores of every site, shape (K,).
-
-    Scores: the expected free energy for active inference (lower is better); the empirical
-    frequency of the preferred label for the count-based policies (what they decide on, before
-    their exploration bonus or randomisation); NaN where a policy exposes nothing.
-    """
-    if hasattr(agent, "decide"):  # the component API (architecture issue)
-        d = agent.decide(rng)
-        return int(d.site), np.asarray(d.scores, dtype=float)
-    policy: Any = agent.policy
-    view: Any = agent.view()
-    if policy.name == "aif":
-        efe = np.asarray(policy.efe(view), dtype=float)
-        if policy.selection == "argmin":
-            return int(np.argmin(efe)), efe
-        return int(rng.choice(efe.shape[0], p=softmax(-policy.gamma * efe))), efe
-    site = agent.select(rng)
-    if policy.name in ("ucb", "egreedy", "softmax"):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            means = np.where(view.counts > 0, view.successes / view.counts, 0.0)
-        return site, np.asarray(means, dtype=float)
-    return site, np.full(agent.n_sites, np.nan)
+    """The next site and the policy's scores of every site, shape (K,) (the policy's
+    :class:`~oacmab.policy.Decision`: EFE for active inference, lower is better; the sampled
+    psi for Thompson sampling; the UCB index; ...)."""
+    d = agent.decide(rng)
+    return int(d.site), np.asarray(d.scores, dtype=float)
 
 
 def _digest(*parts: Any) -> str:
