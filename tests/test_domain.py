@@ -99,3 +99,43 @@ def test_ten_thousand_random_agent_steps_inside_the_domain_never_break_select() 
                 assert np.all(np.isfinite(belief.means)) and np.all(np.isfinite(belief.weights))
                 np.linalg.cholesky(belief.covs)
     assert steps == 10_000
+
+
+def test_a_non_converged_solve_is_an_error_and_the_belief_is_kept(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The fusion rules never return an evidence from a solve the kernel reports as not
+    converged: the solve is replaced here by one whose first mixand hit the iteration cap."""
+    import dataclasses
+
+    from oacmab.fusion import _common
+    from oacmab.update import LaplaceStatus
+
+    real = _common.laplace_batch
+
+    def capped(*args: object, **kwargs: object) -> object:
+        res = real(*args, **kwargs)
+        status = np.array(res.status, copy=True)
+        status[0] = LaplaceStatus.MAX_ITER
+        return dataclasses.replace(res, status=status)
+
+    agent = Agent(np.ones((2, 2)), 3, 0, ThompsonSampling(), PSDA(0.2))
+    agent.observe(0, 1)
+    before, counts = agent.beliefs, agent.counts.copy()
+    monkeypatch.setattr(_common, "laplace_batch", capped)
+    with pytest.raises(ConvergenceError, match=r"MAX_ITER.*belief is unchanged"):
+        agent.report(0, 2)
+    with pytest.raises(ConvergenceError):
+        agent.observe(1, 0)
+    assert agent.beliefs is before and np.array_equal(agent.counts, counts)
+
+
+def test_the_fusion_functions_refuse_a_belief_beyond_the_domain() -> None:
+    from oacmab import naive_update, psda_update
+
+    wide = GaussianMixture.from_gaussian(np.zeros(6), 1e7 * np.eye(6))
+    x = np.array([10.0, 10.0])  # lambda_max |x|^2 = 2e9
+    for update in (lambda: naive_update(wide, x, 0), lambda: psda_update(wide, x, 0, 0.2)):
+        with pytest.raises(ValueError, match="numerical domain"):
+            update()
+    naive_update(wide, x / 100.0, 0)  # the same belief with a smaller context: inside

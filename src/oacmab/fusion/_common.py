@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
 from .._validate import FloatArray, as_float_array, check_labels, n_labels_of
+from ..errors import ConvergenceError, ConvergenceWarning
 from ..mixture import GaussianMixture, check_mixture
-from ..update.laplace import laplace_batch
+from ..update import LaplaceResult, LaplaceStatus, laplace_batch
+from ..update.domain import LOGIT_VARIANCE_MAX, check_domain
 
 
 def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
@@ -17,21 +20,38 @@ def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
     return ctx, n_labels_of(dim, ctx.shape[0])
 
 
+def solve_checked(
+    means: FloatArray, covs: FloatArray, x: FloatArray, labels: Any, n_labels: int
+) -> LaplaceResult:
+    """:func:`~oacmab.update.laplace_batch` for the fusion rules, refusing what could be
+    silently wrong: ``ValueError`` outside the numerical domain (docs/math.md 'The numerical
+    domain') and :class:`~oacmab.errors.ConvergenceError` when a solve did not converge. Either
+    way nothing is changed (the caller keeps its belief). means (B, d), covs (B, d, d)."""
+    # Gershgorin: the largest absolute row sum bounds lambda_max(Sigma), cheaply
+    if float(np.abs(covs).sum(axis=-1).max()) * float(x @ x) > LOGIT_VARIANCE_MAX:
+        check_domain(covs, x, "belief")  # the exact bound; raises beyond the domain
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # raised as an error below
+        res = laplace_batch(means, covs, x, labels, n_labels)
+    if not np.all(res.success):
+        bad = int(np.flatnonzero(~res.success)[0])
+        status = LaplaceStatus(int(res.status[bad]))
+        raise ConvergenceError(
+            f"the Laplace solve of mixand {bad} did not converge ({status.name}: "
+            f"{status.message}); the belief is unchanged"
+        )
+    return res
+
+
 def mixand_posteriors(
     mixture: GaussianMixture, x: FloatArray, label: int, n_labels: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Laplace update of every mixand by one label.
+    """Laplace update of every mixand by one label (:func:`solve_checked`).
 
     Returns post_means (M, d), post_covs (M, d, d), log_evidence (M,) = ``log C_u``.
     """
-    m = mixture.n_components
-    res = laplace_batch(
-        np.asarray(mixture.means),
-        np.asarray(mixture.covs),
-        x,
-        np.full(m, label, dtype=np.int64),
-        n_labels,
-    )
+    labels = np.full(mixture.n_components, label, dtype=np.int64)
+    res = solve_checked(np.asarray(mixture.means), np.asarray(mixture.covs), x, labels, n_labels)
     return res.mean, res.cov, res.log_evidence
 
 

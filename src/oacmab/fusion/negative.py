@@ -33,8 +33,7 @@ import numpy as np
 from .._numeric import logsumexp
 from .._validate import FloatArray, check_labels, check_probability
 from ..mixture import GaussianMixture, check_mixture
-from ..update import laplace_batch
-from ._common import check_context
+from ._common import check_context, solve_checked
 
 __all__ = [
     "check_negative_labels",
@@ -86,7 +85,7 @@ def _scatter(
     means = np.repeat(np.asarray(mix.means), n_other, axis=0)
     covs = np.repeat(np.asarray(mix.covs), n_other, axis=0)
     labels = np.tile(others, mix.n_components)
-    res = laplace_batch(means, covs, ctx, labels, n_labels)
+    res = solve_checked(means, covs, ctx, labels, n_labels)
     with np.errstate(divide="ignore"):
         log_w = np.repeat(np.log(mix.weights), n_other)
     return res.mean, res.cov, log_w + res.log_evidence
