@@ -28,6 +28,7 @@ from ..errors import ConvergenceWarning
 from ..mixture import symmetrize
 from ._kernel import LANES, laplace_logits_kernel
 from ._moments import logit_moments_into
+from .domain import check_domain
 from .result import LaplaceResult, LaplaceStatus
 
 #: Newton step tolerance, relative to ``1 + |z|_inf``.
@@ -264,6 +265,7 @@ def laplace_update(mean: Any, cov: Any, x: Any, label: Any) -> LaplaceResult:
         raise ValueError(f"cov must have shape (..., d, d) with d = {d}, got {sig.shape}")
     check_spd(sig, "cov")
     n_labels = n_labels_of(d, ctx.shape[-1])
+    check_domain(sig, ctx.reshape(-1, ctx.shape[-1]), "cov")  # beyond it: silently inaccurate
     lab = check_labels(label, n_labels)
     try:
         batch = np.broadcast_shapes(mu.shape[:-1], sig.shape[:-2], ctx.shape[:-1], lab.shape)
