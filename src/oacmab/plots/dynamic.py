@@ -59,7 +59,7 @@ def plot_dynamic_preference(
         ax.set_xlabel("step t")
         ax.set_ylabel("cumulative regret (preference in force)")
         ax.set_xlim(0, t_max)
-    axes[0][-1].legend(title=BAND_NOTE, loc="upper left", ncol=1)
+    axes[0][-1].legend(title=BAND_NOTE, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     return fig
 
@@ -112,7 +112,7 @@ def plot_switch_windows(
     """Histograms over runs of the regret in each window (columns), one row per agent: is
     the regret bimodal (some runs locked on a suboptimal site) before and after a switch?"""
     fig, axes = _figure(
-        len(agents), len(windows), (1.9 * len(windows), 1.7 * len(agents)), sharex=True
+        len(agents), len(windows), (2.3 * len(windows), 2.0 * len(agents)), sharex=True
     )
     top = max((float(w.regret.max()) for _, w in windows), default=1.0)
     edges = np.linspace(0.0, max(top, 1e-9), bins + 1)
@@ -123,7 +123,9 @@ def plot_switch_windows(
             x = w[w.agent == agent].regret.to_numpy()
             ax.hist(x, bins=edges, color=COLORS.get(policy), alpha=0.8)
             locked = float(w[w.agent == agent].locked_suboptimal.mean()) if x.size else 0.0
-            ax.set_title(f"{LABELS.get(policy, policy)}, {label}\n{locked:.0%} locked", fontsize=6)
+            where = label.replace(" (", "\n(")
+            name = LABELS.get(policy, policy)
+            ax.set_title(f"{name}, {where}\n{locked:.0%} locked on a suboptimal site", fontsize=5.5)
             if j == 0:
                 ax.set_ylabel("runs")
             if i == len(agents) - 1:

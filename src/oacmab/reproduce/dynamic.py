@@ -32,6 +32,8 @@ import numpy as np
 import pandas as pd
 
 from ..analysis import (
+    HELD_SIGN,
+    HELD_SIGNIFICANT,
     NOT_HELD,
     DirectionalTest,
     claim_verdict,
@@ -613,7 +615,7 @@ def _bimodality_part(st: pd.DataFrame, period: int, t_max: int) -> list[str]:
         "the BIC of a 1- vs a 2-component Gaussian mixture (> 10: strong evidence of two).",
         "",
     ]
-    flags: dict[str, list[tuple[float, float]]] = {}
+    flags: dict[str, list[tuple[float, float, float]]] = {}
     windows = epoch_windows(sub, period)
     for agent in SWITCH_AGENTS:
         lines += [f"{agent}:", "", *BIMODALITY_HEADER]
@@ -621,27 +623,41 @@ def _bimodality_part(st: pd.DataFrame, period: int, t_max: int) -> list[str]:
         for label, ws in windows:
             wa = ws[ws.agent == agent]
             lines.append(_bimodality_rows(wa, label))
+            _, p_dip = dip_test(wa.regret.to_numpy())
             flags[agent].append(
-                (float(wa.locked_suboptimal.mean()), gaussian_mixture_bic(wa.regret).delta)
+                (
+                    float(wa.locked_suboptimal.mean()),
+                    gaussian_mixture_bic(wa.regret).delta,
+                    p_dip,
+                )
             )
         lines.append("")
-    aif = flags["aif/none"]
+    aif, ts = flags["aif/none"], flags["ts/none"]
     if len(aif) < 2:
         return [*lines, "No switch within the horizon: bimodality after a switch not checked.", ""]
-    bimodal = [lock > 0 and np.isfinite(d) and d > 10 for lock, d in aif]
-    after = sum(bimodal[1:])
-    if bimodal[0] and after == len(aif) - 1:
-        verdict = "held (in every epoch)"
-    elif bimodal[0] and after:
-        verdict = f"held in {after} of {len(aif) - 1} epochs after a switch"
+    # per window: significant = the dip test rejects unimodality (p < 0.05); in sign = locked
+    # runs and strong two-component evidence of the mixture BIC (which a skewed unimodal sample
+    # can also give, so it alone is not significance)
+    significant = [np.isfinite(p) and p < 0.05 for _, _, p in aif]
+    in_sign = [lock > 0 and np.isfinite(d) and d > 10 for lock, d, _ in aif]
+    if all(significant):
+        verdict = HELD_SIGNIFICANT
+    elif all(a or b for a, b in zip(significant, in_sign, strict=True)):
+        verdict = HELD_SIGN
     else:
         verdict = NOT_HELD
+    n_after = len(aif) - 1
     lines += [
-        f"AIF, before the first switch: {aif[0][0]:.0%} of runs locked on a suboptimal site, "
-        f"BIC(1) - BIC(2) = {aif[0][1]:.1f}; after a switch: {after} of {len(aif) - 1} epochs "
-        "have locked runs and strong two-component evidence. TS for comparison: "
-        + ", ".join(f"{lock:.0%}" for lock, _ in flags["ts/none"])
-        + " of runs locked per epoch.",
+        f"AIF: runs locked on a suboptimal site {aif[0][0]:.0%} before the first switch, "
+        + ", ".join(f"{lock:.0%}" for lock, _, _ in aif[1:])
+        + " after each switch (TS: "
+        + ", ".join(f"{lock:.0%}" for lock, _, _ in ts)
+        + "). The dip test rejects unimodality of AIF's window regret in "
+        f"{sum(significant[1:])} of {n_after} windows after a switch and "
+        f"{'also' if significant[0] else 'not'} before it; the mixture BIC favours two "
+        f"components (> 10) in {sum(d > 10 for _, d, _ in aif)} of {len(aif)} AIF windows, but "
+        f"also in {sum(d > 10 for _, d, _ in ts)} of {len(ts)} TS windows (skewed samples), so "
+        "lock-in, not a clean second mode, is what separates AIF from TS.",
         "",
         f"**Verdict (AIF's regret bimodal before and after a switch): {verdict}.**",
         "",
