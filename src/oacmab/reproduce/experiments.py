@@ -105,7 +105,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             100,
             "dynamic_preference (not in the paper)",
             "the preferred label switches every 20 steps (T=100) and every 50 (T=200): AIF, "
-            "TS, UCB, egreedy with and without reports at FP 0.2; --horizon sets both T",
+            "TS, UCB, egreedy with and without reports at FP 0.2; --horizon sets both T and "
+            "scales the switch periods",
             seed_offset=6,
         ),
         Experiment(
@@ -115,7 +116,8 @@ EXPERIMENTS: dict[str, Experiment] = {
             300,
             "switching, switch_windows (not in the paper)",
             "Sec. IV-C-3's conjecture: the sites' Theta redrawn every 50 steps or with hazard "
-            "0.02 over T=300; AIF and TS without and with forgetting (rate tuned on other seeds)",
+            "0.02 over T=300; AIF and TS without and with forgetting (rate tuned on other seeds); "
+            "--horizon scales the switch period",
             seed_offset=7,
         ),
         # richer human reports (issue 10): oacmab.reproduce.human_reports; the offsets give
