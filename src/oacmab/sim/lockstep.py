@@ -42,7 +42,7 @@ from scipy.special import softmax
 from .._numeric import logsumexp
 from .._validate import FloatArray, IntArray, check_int
 from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, symmetrize
 from ..policy import (
     UCB1,
     ActiveInference,
@@ -53,6 +53,7 @@ from ..policy import (
     SoftmaxExploration,
     ThompsonSampling,
 )
+from ..reduction import Runnalls
 from ..update import laplace_batch, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
@@ -473,7 +474,7 @@ class _Lockstep:
         if isinstance(policy, ActiveInference):
             efe = self._efe()
             if policy.selection == "argmin":
-                return np.argmin(efe, axis=1)
+                return np.asarray(argmin_within_tolerance(efe))
             k = self.n_sites
             return np.array(
                 [
@@ -520,6 +521,28 @@ class _Lockstep:
             start += n
         return out
 
+    def _reduce(self, posts: list[GaussianMixture]) -> list[GaussianMixture]:
+        """``reducer.reduce`` of every mixture; Runnalls' reductions of mixtures of one size
+        are done together (:func:`_runnalls_batch`), the others one by one."""
+        reducer = self.reducer
+        out = list(posts)
+        if type(reducer) is not Runnalls:
+            return [reducer.reduce(p) for p in posts]
+        limit = reducer.max_components
+        sizes: dict[int, list[int]] = {}
+        for i, post in enumerate(posts):
+            pruned = post.prune()  # as greedy_reduce does before it reduces
+            if post.n_components > limit and pruned.n_components > limit:
+                sizes.setdefault(pruned.n_components, []).append(i)
+                out[i] = pruned
+            elif post.n_components > limit:
+                out[i] = pruned
+        for idx in sizes.values():
+            reduced = _runnalls_batch([out[i] for i in idx], limit)
+            for i, mix in zip(idx, reduced, strict=True):
+                out[i] = mix
+        return out
+
     def observe(self, sites: IntArray, labels: IntArray) -> None:
         runs = self.runs
         if self.gaussian:
@@ -554,9 +577,8 @@ class _Lockstep:
             weight = np.ones(n) if isinstance(fusion, NaiveFusion) else gamma1
         else:
             gamma1 = np.empty(n)
-            for i, (r, k, (mix, means, covs, log_c)) in enumerate(
-                zip(runs, sites, self._mix_solve(runs, sites, labels), strict=True)
-            ):
+            posts: list[GaussianMixture] = []
+            for i, (mix, means, covs, log_c) in enumerate(self._mix_solve(runs, sites, labels)):
                 if isinstance(fusion, PSDA):
                     post, g1 = _psda_combine(mix, means, covs, log_c, fp, self.n_labels)
                 else:
@@ -567,8 +589,10 @@ class _Lockstep:
                         np.exp(log_w - log_lambda), means, covs
                     ).prune()
                     g1 = np.nan
-                self.mix[r][k] = self.reducer.reduce(post)
+                posts.append(post)
                 gamma1[i] = g1
+            for r, k, post in zip(runs, sites, self._reduce(posts), strict=True):
+                self.mix[r][k] = post
             weight = np.ones(n) if isinstance(fusion, NaiveFusion) else gamma1
         self.counts[runs, sites] += weight
         self.successes[runs, sites] += weight * (labels == self.preferred).astype(np.float64)
@@ -686,3 +710,89 @@ def _psda_combine(
     means = np.concatenate([mix.means, post_means])
     covs = np.concatenate([mix.covs, post_covs])
     return GaussianMixture.unchecked(weights, means, covs).prune(), float(gamma[1])
+
+
+def _logdet(p: FloatArray) -> FloatArray:
+    sign, logdet = np.linalg.slogdet(p)
+    return np.asarray(np.where(sign > 0, logdet, -np.inf))
+
+
+def _merge(
+    w_i: FloatArray,
+    m_i: FloatArray,
+    p_i: FloatArray,
+    w_j: FloatArray,
+    m_j: FloatArray,
+    p_j: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The moment-preserving merge of :mod:`oacmab.reduction` (``merge_moments``), elementwise
+    over leading axes."""  # fmt: skip
+    w = w_i + w_j
+    pos = np.asarray(w) > 0
+    w_safe = np.where(pos, w, 1.0)
+    a = np.where(pos, w_i / w_safe, 1.0)[..., None]
+    b = np.where(pos, w_j / w_safe, 0.0)[..., None]
+    m = a * m_i + b * m_j
+    diff = m_i - m_j
+    p = (a[..., None] * p_i + b[..., None] * p_j) + (a * b)[..., None] * (
+        diff[..., :, None] * diff[..., None, :]
+    )
+    return w, m, symmetrize(p)
+
+
+def _runnalls_batch(mixtures: list[GaussianMixture], limit: int) -> list[GaussianMixture]:
+    """``runnalls_reduce(mix, limit)`` of B mixtures of the same size n > limit, together.
+
+    The greedy loop of :func:`oacmab.reduction.runnalls_reduce` (pair costs cached, least cost
+    merged, ties to the lexicographically smallest pair, the merged mixand at the smaller
+    index, only its row recomputed), with every array operation elementwise over the batch
+    axis, so each mixture's result is the one-at-a-time result (the equality tests check it).
+    """
+    n_mix, n = len(mixtures), mixtures[0].n_components
+    w = np.stack([np.array(m.weights) for m in mixtures])  # (B, n)
+    m = np.stack([np.array(x.means) for x in mixtures])  # (B, n, d)
+    p = np.stack([np.array(x.covs) for x in mixtures])  # (B, n, d, d)
+    logdet = _logdet(p)
+    batch = np.arange(n_mix)
+
+    def pair_cost(i: IntArray, j: IntArray) -> FloatArray:
+        """Costs (B, P) of merging i[b, q] with j[b, q]."""
+        bb = batch[:, None]
+        w_ij, _, p_ij = _merge(w[bb, i], m[bb, i], p[bb, i], w[bb, j], m[bb, j], p[bb, j])
+        ld = _logdet(p_ij)
+        cost = 0.5 * (w_ij * ld - w[bb, i] * logdet[bb, i] - w[bb, j] * logdet[bb, j])
+        return np.asarray(cost, dtype=np.float64)
+
+    active = np.ones((n_mix, n), dtype=bool)
+    cost = np.full((n_mix, n, n), np.inf)
+    rows, cols = np.triu_indices(n, k=1)
+    c0 = pair_cost(
+        np.broadcast_to(rows, (n_mix, rows.size)), np.broadcast_to(cols, (n_mix, rows.size))
+    )
+    cost[:, rows, cols] = c0
+    cost[:, cols, rows] = c0
+    for _ in range(n - limit):
+        flat = np.argmin(cost.reshape(n_mix, n * n), axis=1)
+        i, j = np.divmod(flat, n)
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        w_new, m_new, p_new = _merge(w[batch, i], m[batch, i], p[batch, i], w[batch, j],
+                                     m[batch, j], p[batch, j])  # fmt: skip
+        w[batch, i], m[batch, i], p[batch, i] = w_new, m_new, p_new
+        active[batch, j] = False
+        cost[batch, j, :] = np.inf
+        cost[batch, :, j] = np.inf
+        logdet[batch, i] = _logdet(p[batch, i])
+        others = active.copy()
+        others[batch, i] = False
+        n_others = int(others[0].sum())
+        if n_others:
+            idx = np.nonzero(others)[1].reshape(n_mix, n_others)
+            row = pair_cost(np.broadcast_to(i[:, None], idx.shape), idx)
+            cost[batch[:, None], i[:, None], idx] = row
+            cost[batch[:, None], idx, i[:, None]] = row
+    out = []
+    for b in range(n_mix):
+        keep = np.flatnonzero(active[b])
+        weights = w[b, keep]
+        out.append(GaussianMixture.unchecked(weights / weights.sum(), m[b, keep], p[b, keep]))
+    return out
