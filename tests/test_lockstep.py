@@ -211,3 +211,29 @@ def test_sigkill_during_batched_sweep_then_resume_gives_the_uninterrupted_rows(
     assert len(killed) == 32 * 2 * 40
     pd.testing.assert_frame_equal(comparable(killed), comparable(clean))
     pd.testing.assert_frame_equal(load_reports(out), load_reports(tmp_path / "clean"))
+
+
+def test_batched_runnalls_equals_runnalls_reduce() -> None:
+    from oacmab.mixture import GaussianMixture
+    from oacmab.reduction import runnalls_reduce
+    from oacmab.sim.lockstep import _runnalls_batch
+
+    rng = np.random.default_rng(3)
+    d, n = 6, 20
+    mixtures = []
+    for b in range(7):
+        w = rng.random(n) + 0.01
+        means = rng.normal(size=(n, d))
+        a = rng.normal(size=(n, d, d))
+        covs = a @ np.swapaxes(a, 1, 2) / d + 0.1 * np.eye(d)
+        if b == 0:  # exact duplicates: tied costs, broken toward the smallest pair
+            means[5], covs[5], w[5] = means[2], covs[2], w[2]
+        mixtures.append(GaussianMixture(w / w.sum(), means, covs))
+    for limit in (10, 3):
+        got = _runnalls_batch(mixtures, limit)
+        for mix, res in zip(mixtures, got, strict=True):
+            ref = runnalls_reduce(mix, limit)
+            assert res.n_components == ref.n_components == limit
+            np.testing.assert_array_equal(res.weights, ref.weights)
+            np.testing.assert_array_equal(res.means, ref.means)
+            np.testing.assert_array_equal(res.covs, ref.covs)
