@@ -85,6 +85,8 @@ class Agent:
         (:mod:`oacmab.agent.forgetting`; for sites that may change). With an explicit mixture
         prior it forgets toward ``IsotropicPrior()``.
 
+    Notes
+    -----
     The preferred label may change during a mission (:meth:`set_preference`). The agent keeps
     per site and label the weight of what it has seen (own readings and fused reports with
     their weights): ``label_counts[k, f]``, observations showing f, and ``label_trials[k, f]``,
