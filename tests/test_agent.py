@@ -179,3 +179,26 @@ def test_decide_returns_the_scores_the_site_was_chosen_by(policy) -> None:
         assert decision.lower_is_better and decision.site == int(np.argmin(decision.scores))
     elif isinstance(policy, (ThompsonSampling, UCB1)):
         assert decision.site == int(np.argmax(decision.scores))
+
+
+def test_aif_breaks_ties_between_identical_sites_toward_the_lowest_index() -> None:
+    """Sites with the same context and the same belief have the same EFE up to the solver's
+    rounding; the decision must not depend on that rounding (nor on the batch layout)."""
+    from oacmab.policy import argmin_within_tolerance
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        x = rng.integers(0, 3, size=2).astype(float)
+        contexts = np.stack([rng.uniform(0, 2, 2), x, rng.uniform(0, 2, 2), x])
+        agent = Agent(contexts, 3, 0, ActiveInference())
+        label = int(rng.integers(3))
+        agent.observe(1, label)
+        agent.observe(3, label)  # sites 1 and 3: identical context and belief
+        d = agent.decide(np.random.default_rng(0))
+        assert d.scores[1] == pytest.approx(d.scores[3], rel=1e-12, abs=1e-12)
+        assert d.site != 3  # a tie with site 1 always goes to site 1
+    assert argmin_within_tolerance(np.array([2.0, 1.0 + 1e-12, 1.0, 0.9])) == 3
+    assert argmin_within_tolerance(np.array([2.0, 1.0 + 1e-12, 1.0])) == 1
+    np.testing.assert_array_equal(
+        argmin_within_tolerance(np.array([[1.0, 1.0, 0.0], [2.0, 2.0 - 1e-13, 3.0]])), [2, 0]
+    )

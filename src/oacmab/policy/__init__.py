@@ -1,13 +1,14 @@
 """Option selection: expected free energy (active inference) and the baseline policies."""
 
 # The import order is the registration order of POLICIES: aif, ts, then the count-based ones.
-from .active_inference import ActiveInference  # noqa: I001
+from .active_inference import EFE_TIE_TOLERANCE, ActiveInference, argmin_within_tolerance  # noqa: I001
 from .thompson import ThompsonSampling
 from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
 from .counting import UCB1, EpsilonGreedy, SoftmaxExploration, RandomPolicy, Oracle
 from .efe import EFETerms, expected_free_energy, preference_vector
 
 __all__ = [
+    "EFE_TIE_TOLERANCE",
     "POLICIES",
     "UCB1",
     "ActiveInference",
@@ -21,6 +22,7 @@ __all__ = [
     "SoftmaxExploration",
     "ThompsonSampling",
     "argmax_random_tie",
+    "argmin_within_tolerance",
     "expected_free_energy",
     "preference_vector",
 ]

@@ -52,6 +52,7 @@ from ..policy import (
     RandomPolicy,
     SoftmaxExploration,
     ThompsonSampling,
+    argmin_within_tolerance,
 )
 from ..reduction import Runnalls
 from ..update import laplace_batch, logit_prior, solve_logits
