@@ -237,3 +237,22 @@ def test_batched_runnalls_equals_runnalls_reduce() -> None:
             np.testing.assert_array_equal(res.weights, ref.weights)
             np.testing.assert_array_equal(res.means, ref.means)
             np.testing.assert_array_equal(res.covs, ref.covs)
+
+
+@pytest.mark.parametrize(("n_mix", "n_labels"), [(1, 4), (10, 4), (3, 12)])
+def test_efe_sums_do_not_depend_on_how_many_arms_share_them(n_mix: int, n_labels: int) -> None:
+    """The EFE's reductions over a batch of 20 000+ (arm, mixand, outcome) terms give each arm
+    the bits it gets in a batch of K = 5 (numpy's buffering does not reorder the sums)."""
+    from oacmab.sim.lockstep import _efe_tail
+
+    rng = np.random.default_rng(4)
+    arms = 25_000 // (n_mix * n_labels) * 5
+    log_w = np.log(rng.dirichlet(np.ones(n_mix), size=arms))
+    log_c = rng.normal(size=(arms, n_mix, n_labels)) - 1.0
+    kl = rng.random((arms, n_mix, n_labels))
+    pref = rng.dirichlet(np.ones(n_labels))
+    for renorm in (False, True):
+        big = _efe_tail(log_w, log_c, kl, pref, renorm)
+        for s in range(0, arms, 5 * 97):
+            small = _efe_tail(log_w[s : s + 5], log_c[s : s + 5], kl[s : s + 5], pref, renorm)
+            np.testing.assert_array_equal(small, big[s : s + 5])

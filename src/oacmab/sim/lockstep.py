@@ -180,7 +180,6 @@ class _World:
     sites: Scenario
     timeline: Timeline
     u_outcome: FloatArray
-    noise: ChannelNoise
     downlinks: frozenset[int]
     #: (T+1, K, R_v): the label and correctness of the report on (step, site, j), had the
     #: site been visited at that step (what ``make_reports`` draws from the same uniforms)
@@ -209,7 +208,6 @@ class _World:
             sites,
             Timeline.constant(sites, horizon),
             u_outcome,
-            noise,
             frozenset(downlink_steps(channel, horizon)),
             np.where(correct, true_label, wrong_label),
             correct,
