@@ -180,7 +180,8 @@ def _load(
     cnt: IntArray,
     rr: FloatArray,
 ) -> None:  # pragma: no cover - compiled
-    """Put problem ``b`` into lane ``l``: its prior precision and label, and its start. A cold
+    """Put problem ``b`` into lane ``l``: its label and its start (its prior precision is
+    copied by :func:`_copy_precisions`, for all lanes loaded in a tick at once). A cold
     start ``z = m0`` is complete here; a warm one, ``z = m0 + r`` with ``r`` the previous
     problem's mode displacement (when ``warm[b]`` and that problem converged), is marked
     ``_NEW`` and evaluated by :func:`_start_warm` for all new lanes at once."""
@@ -195,8 +196,6 @@ def _load(
     st[_PREV, l] = 0.0
     for i in range(n):
         ef[i, l] = 1.0 if i == f else 0.0
-        for k in range(i + 1):
-            p0l[i, k, l] = p0[q, i, k]
     if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
         qs = prior_index[b - 1]
         for i in range(n):
@@ -215,6 +214,25 @@ def _load(
         st[_NEW, l] = 1.0
     else:
         _cold(l, q, f, m0, e0, tl0, st, vec)
+
+
+@njit(**_JIT)
+def _copy_precisions(
+    loaded: IntArray,
+    n_loaded: int,
+    p0: FloatArray,
+    prior_index: IntArray,
+    cnt: IntArray,
+    p0l: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Lower triangles of the prior precisions of the problems just loaded into the lanes
+    ``loaded[:n_loaded]``, row by row for all of them (the lanes of a row share cache lines)."""
+    n = p0l.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            for t in range(n_loaded):
+                l = loaded[t]
+                p0l[i, j, l] = p0[prior_index[cnt[_PROB, l]], i, j]
 
 
 @njit(**_INLINE)
@@ -308,20 +326,12 @@ def _direction(
     for c in range(0, w, VW):
         tot = vload(st[_TOT], c)
         for i in range(n):
-            pi = vload(e, i * n_lanes + c) / tot
-            vstore(p, i * n_lanes + c, pi)
-            vstore(
-                grad, i * n_lanes + c, vload(pr, i * n_lanes + c) + pi - vload(ef, i * n_lanes + c)
-            )
-            for j in range(i + 1):
-                pj = vload(p, j * n_lanes + c)
-                vstore(
-                    hess, (i * n + j) * n_lanes + c, vload(p0l, (i * n + j) * n_lanes + c) - pi * pj
-                )
-            at = (i * n + i) * n_lanes + c
-            vstore(hess, at, vload(hess, at) + pi)
+            at = i * n_lanes + c
+            pi = vload(e, at) / tot
+            vstore(p, at, pi)
+            vstore(grad, at, vload(pr, at) + pi - vload(ef, at))
         vstore(st[_OK], c, vsplat(1.0))
-    ln.cholesky(hess, hess, dinv, st[_OK], w)
+    ln.hessian_cholesky(p0l, p, hess, dinv, st[_OK], w)
     ln.cho_solve(hess, dinv, grad, delta, w)
     for c in range(0, w, VW):
         dec = zero
@@ -624,6 +634,7 @@ def _solve_modes(
     busy = np.zeros(n_lanes, dtype=np.bool_)
     stalled = np.zeros(n_lanes, dtype=np.bool_)  # no acceptable step: stop
     rr = np.zeros(n)  # scratch: one warm-start displacement
+    loaded = np.zeros(n_lanes, dtype=np.int64)  # lanes given a new problem in this tick
     zs = np.zeros((n, VW))  # scratch lanes of the warm starts
     es = np.zeros((n, VW))
     ts = np.ones((2, VW))
@@ -638,7 +649,9 @@ def _solve_modes(
         _load(
             b, w, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l, cnt, rr
         )
+        loaded[w] = w
         w += 1
+    _copy_precisions(loaded, w, p0, prior_index, cnt, p0l)
     _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, w)
     while w > 0:
         _direction(st, vec, p0l, hess, dinv, w)
@@ -650,6 +663,7 @@ def _solve_modes(
                 stalled[l] = not _backtrack(st, vec, cnt, l)
         _take_step(st, vec, w)
         any_new = False
+        n_loaded = 0
         for l in range(w):
             busy[l] = True
             if st[_OK, l] == 0.0:  # lost positive definiteness: cannot happen for SPD S0
@@ -681,9 +695,12 @@ def _solve_modes(
                     b, l, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l,
                     cnt, rr,
                 )  # fmt: skip
+                loaded[n_loaded] = l
+                n_loaded += 1
                 any_new = any_new or st[_NEW, l] > 0.0
             else:
                 busy[l] = False
+        _copy_precisions(loaded, n_loaded, p0, prior_index, cnt, p0l)
         # keep the busy lanes in front so that the lane loops run over [0, w) only
         l = 0
         while l < w:
@@ -701,7 +718,8 @@ def _solve_modes(
 # -------------------------------------------------------------------------- 3. summaries
 @njit(**_JIT)
 def _mode_terms(
-    hess: FloatArray,
+    p0g: FloatArray,
+    low: FloatArray,
     li: FloatArray,
     dinv: FloatArray,
     p: FloatArray,
@@ -710,26 +728,20 @@ def _mode_terms(
     wtrace: FloatArray,
     w: int,
 ) -> None:  # pragma: no cover - compiled
-    """At the modes, with ``hess`` holding ``S0^-1`` and ``p`` the softmax: the Hessian,
-    factored in place, ``li = L^-1``, ``ldz = log|Sz|`` and ``wtrace = tr(W Sz)``."""
-    n, n_lanes = hess.shape[0], hess.shape[2]
+    """At the modes, with ``p0g`` holding ``S0^-1`` (lower triangle) and ``p`` the softmax:
+    the Cholesky factor ``low`` of the Hessian, ``li = L^-1``, ``ldz = log|Sz|`` and
+    ``wtrace = tr(W Sz)``."""
+    n, n_lanes = p0g.shape[0], p0g.shape[2]
     zero = vsplat(0.0)
     for c in range(0, w, VW):
-        for i in range(n):
-            pi = vload(p, i * n_lanes + c)
-            for j in range(i + 1):
-                at = (i * n + j) * n_lanes + c
-                vstore(hess, at, vload(hess, at) - pi * vload(p, j * n_lanes + c))
-            at = (i * n + i) * n_lanes + c
-            vstore(hess, at, vload(hess, at) + pi)
         vstore(ok, c, vsplat(1.0))
-    ln.cholesky(hess, hess, dinv, ok, w)
+    ln.hessian_cholesky(p0g, p, low, dinv, ok, w)
     for l in range(w):
         s = 0.0
         for i in range(n):
             s += np.log(dinv[i, l])
         ldz[l] = 2.0 * s
-    ln.tri_inverse(hess, dinv, li, w)
+    ln.tri_inverse(low, dinv, li, w)
     # tr(W Sz) = sum_i p_i Sz_ii - |Li p|^2, Sz = Li' Li
     for c in range(0, w, VW):
         acc_w = zero
@@ -775,7 +787,8 @@ def _summaries(
     p = np.zeros((n, n_lanes))
     tot = np.ones(n_lanes)
     lse = np.zeros(n_lanes)
-    hess = np.zeros((n, n, n_lanes))
+    p0g = np.zeros((n, n, n_lanes))
+    low = np.zeros((n, n, n_lanes))
     li = np.zeros((n, n, n_lanes))
     szl = np.zeros((n, n, n_lanes) if want_cov else (0, 0, 0))
     dinv = np.ones((n, n_lanes))
@@ -798,20 +811,21 @@ def _summaries(
                 kl[b] = np.nan
             else:
                 slot[w] = b
-                q = prior_index[b]
-                for i in range(n):
-                    z[i, w] = z_out[b, i]
-                    for j in range(i + 1):
-                        hess[i, j, w] = p0[q, i, j]
                 w += 1
             b += 1
         if w == 0:
             continue
+        for i in range(n):  # row by row for the whole block: the lanes of a row share lines
+            for l in range(w):
+                z[i, l] = z_out[slot[l], i]
+            for j in range(i + 1):
+                for l in range(w):
+                    p0g[i, j, l] = p0[prior_index[slot[l]], i, j]
         ln.softmax(z, e, tot, lse, w)
         for i in range(n):
             for l in range(w):
                 p[i, l] = e[i, l] / tot[l]
-        _mode_terms(hess, li, dinv, p, ok, ldz, wtrace, w)
+        _mode_terms(p0g, low, li, dinv, p, ok, ldz, wtrace, w)
         if want_cov:
             ln.gram_lower(li, szl, w)
         for l in range(w):

@@ -184,6 +184,37 @@ def cholesky(
 
 
 @njit(**_JIT)
+def hessian_cholesky(
+    p0: FloatArray, p: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """:func:`cholesky` of the softmax-likelihood Hessian ``H = P0 + diag(p) - p p'`` per lane,
+    its entries formed on the fly (``(P0_ij - p_i p_j) + [i = j] p_i``, the operations of
+    forming ``H`` first). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be
+    ``p0``."""
+    n, n_lanes = p0.shape[0], p0.shape[2]
+    zero, one = vsplat(0.0), vsplat(1.0)
+    for c in range(0, w, VW):
+        for j in range(n):
+            pj = vload(p, j * n_lanes + c)
+            for i in range(j, n):
+                pi = vload(p, i * n_lanes + c)
+                acc = vload(p0, (i * n + j) * n_lanes + c) - pi * pj
+                if i == j:
+                    acc = acc + pi
+                for k in range(j):
+                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
+                        low, (j * n + k) * n_lanes + c
+                    )
+                if i == j:
+                    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
+                    d = vsqrt(acc)
+                    vstore(low, (j * n + j) * n_lanes + c, d)
+                    vstore(dinv, j * n_lanes + c, one / d)
+                else:
+                    vstore(low, (i * n + j) * n_lanes + c, acc * vload(dinv, j * n_lanes + c))
+
+
+@njit(**_JIT)
 def cho_solve(
     low: FloatArray, dinv: FloatArray, b: FloatArray, x: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
@@ -286,6 +317,7 @@ __all__ = [
     "cholesky",
     "exp",
     "gram_lower",
+    "hessian_cholesky",
     "lane_count",
     "lane_softmax",
     "log_det",
