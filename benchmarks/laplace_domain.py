@@ -49,9 +49,7 @@ def measure(variance: float, trials: int, rng: np.random.Generator) -> tuple[flo
         success = bool(np.all(getattr(result, "success", True)))
         failed += not success
         worst_log_c = max(worst_log_c, abs(float(result.log_evidence) - ref_log_c))
-        worst_mean = max(
-            worst_mean, float(np.max(np.abs(result.mean - ref_mean))) / np.sqrt(scale)
-        )
+        worst_mean = max(worst_mean, float(np.max(np.abs(result.mean - ref_mean))) / np.sqrt(scale))
     return worst_log_c, worst_mean, failed
 
 

@@ -25,9 +25,7 @@ def main() -> None:
     print("true psi per site:", np.round(sites.psi, 3), "best:", sites.best_site)
 
     prior = IsotropicPrior(mean=0.0, cov_scale=2.0)  # N(0, 2 I) for every site
-    agents = [
-        AgentSpec.parse(a, prior=prior, assumed_fp_rate=0.3) for a in ("aif/psda", "ts/psda")
-    ]
+    agents = [AgentSpec.parse(a, prior=prior, assumed_fp_rate=0.3) for a in ("aif/psda", "ts/psda")]
     channel = ChannelSpec(fp_rate=0.2, downlink_interval=4, report_delay=2)
     finals = {a.name: [] for a in agents}
     for run in range(5):

@@ -120,8 +120,6 @@ def guarded(args: argparse.Namespace, body: Callable[[], int]) -> int:
         )
 
 
-
-
 #: The extra that provides each optional top-level module, for the one-line install hint.
 EXTRAS: dict[str, str] = {
     "pandas": "study",

@@ -276,18 +276,10 @@ class ExperimentConfig(_Section):
     runs: int = Field(..., ge=1, description="Monte Carlo runs per scenario (paper: 100).")
     horizon: int = Field(..., ge=1, description="T: steps per run (paper: 100).")
     agents: list[str] = Field(..., min_length=1, description=_agents_doc())
-    policy: PolicySection = Field(
-        default=PolicySection(), description="Policy parameters."
-    )
-    fusion: FusionSection = Field(
-        default=FusionSection(), description="Fusion rule parameters."
-    )
-    reducer: ReducerSection = Field(
-        default=ReducerSection(), description="Reducer parameters."
-    )
-    belief: BeliefSection = Field(
-        default=BeliefSection(), description="Belief parameters."
-    )
+    policy: PolicySection = Field(default=PolicySection(), description="Policy parameters.")
+    fusion: FusionSection = Field(default=FusionSection(), description="Fusion rule parameters.")
+    reducer: ReducerSection = Field(default=ReducerSection(), description="Reducer parameters.")
+    belief: BeliefSection = Field(default=BeliefSection(), description="Belief parameters.")
     channel: ChannelSection = Field(
         default=ChannelSection(), description="Scientists' report channel."
     )
