@@ -10,7 +10,6 @@ import pytest
 from oacmab import GaussianMixture, naive_update, psda_update
 from oacmab.agent import Agent
 from oacmab.fusion import PSDA, NoFusion
-from oacmab.reduction import Runnalls
 from oacmab.policy import (
     UCB1,
     ActiveInference,
@@ -18,6 +17,7 @@ from oacmab.policy import (
     SoftmaxExploration,
     ThompsonSampling,
 )
+from oacmab.reduction import Runnalls
 from oacmab.sim import ScenarioSpec, sample_scenario
 from oacmab.sim.channel import draw_label
 

@@ -87,7 +87,7 @@ def _private_imports() -> list[str]:
         importer = _module_name(path)
         package = importer if path.name == "__init__.py" else importer.rpartition(".")[0]
         for node in ast.walk(ast.parse(path.read_text())):
-            if not isinstance(node, ast.ImportFrom) or node.module is None and node.level == 0:
+            if not isinstance(node, ast.ImportFrom) or (node.module is None and node.level == 0):
                 continue
             if node.level:
                 base = package.split(".")[: len(package.split(".")) - node.level + 1]

@@ -142,7 +142,7 @@ class ChannelSpec(Component):
 class ReporterSpec(Component):
     """One simulated scientist of the channel: name, true FP rate, share of the reports."""
 
-    name: str = param(doc="The reporter's name (as reports and results name it).")  # type: ignore[assignment]
+    name: str = param(doc="The reporter's name (as reports and results name it).")  # type: ignore[misc]
     fp_rate: float = param(0.0, "The reporter's true FP rate p(zeta=0).", ge=0.0, le=1.0)
     share: float = param(1.0, "Relative share of the reports (normalised over reporters).", gt=0.0)
 
