@@ -9,7 +9,7 @@ import numpy as np
 from .._validate import FloatArray
 from ..component import Component, param
 from ..mixture import GaussianMixture
-from ..policy import preference_vector
+from ..policy.efe import PREFERENCE_EPSILON, preference_vector
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class Preference(Component):
     :math:`o \ne f_p`, the rest on :math:`f_p` (so it sums to 1)."""
 
     epsilon: float = param(
-        0.01,
+        PREFERENCE_EPSILON,
         "p_ev(o) for every o != f_p (paper: 0.01); f_p gets the rest, so it must be < 1/F "
         "(f_p the most preferred).",
         gt=0.0,

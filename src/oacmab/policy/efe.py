@@ -37,7 +37,14 @@ from ..update.laplace import logit_prior, solve_outcomes
 Method = Literal["laplace", "monte_carlo"]
 
 
-def preference_vector(n_labels: int, preferred: int, epsilon: float = 0.01) -> FloatArray:
+#: :math:`p_{ev}(o)` of every label but :math:`f_p` in the paper (declared once: the default of
+#: :func:`preference_vector` and of :class:`oacmab.agent.Preference`).
+PREFERENCE_EPSILON = 0.01
+
+
+def preference_vector(
+    n_labels: int, preferred: int, epsilon: float = PREFERENCE_EPSILON
+) -> FloatArray:
     r"""The evolutionary prior :math:`p_{ev}(o)`: ``epsilon`` for every ``o != preferred``, the
     rest (``1 - (F-1) epsilon``) on the preferred label :math:`f_p`. Shape (F,)."""
     n = check_int(n_labels, "n_labels", minimum=2)

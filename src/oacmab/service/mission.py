@@ -44,9 +44,22 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
+from ..agent import IsotropicPrior, Preference
+from ..config.schema import component_fields
 from ..errors import ConfigError
+from ..fusion import FUSIONS, PSDA
+from ..policy import POLICIES
+from ..reduction import REDUCERS, Runnalls
 
 __all__ = ["MissionSpec", "load_mission", "parse_mission"]
 
@@ -62,24 +75,36 @@ class Site(_Strict):
     x: list[float] = Field(min_length=1)
 
 
-class Prior(_Strict):
-    mean: float = 0.5
-    cov_scale: float = Field(default=5.0, gt=0)
+# The sections' fields, defaults and bounds come from the components' own declarations
+# (oacmab.component.param), and the names from the registries: nothing is declared twice.
+Prior = create_model(
+    "Prior",
+    __base__=_Strict,
+    __doc__="``[prior]``: the isotropic prior of every site (IsotropicPrior).",
+    **component_fields(IsotropicPrior),
+)
 
 
 class PolicySection(_Strict):
-    name: Literal["aif", "ts", "ucb", "egreedy", "softmax", "random"] = "aif"
+    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
     params: dict[str, Any] = Field(default_factory=dict)
 
 
-class FusionSection(_Strict):
-    name: Literal["none", "naive", "psda"] = "psda"
-    fp_rate: float = Field(default=0.2, ge=0, le=1)
-
-
-class ReductionSection(_Strict):
-    name: Literal["runnalls", "salmond"] = "runnalls"
-    max_components: int = Field(default=10, ge=1, le=100)
+FusionSection = create_model(
+    "FusionSection",
+    __base__=_Strict,
+    __doc__="``[fusion]``: the fusion rule of the scientists' reports and its assumed FP.",
+    name=(Literal[FUSIONS.names()], "psda"),
+    **component_fields(PSDA),
+)
+ReductionSection = create_model(
+    "ReductionSection",
+    __base__=_Strict,
+    __doc__="``[reduction]``: the mixture reducer.",
+    name=(Literal[REDUCERS.names()], REDUCERS.names()[0]),
+    **component_fields(Runnalls),
+)
+_PREFERENCE = dict(component_fields(Preference))["epsilon"]
 
 
 class ReporterSection(_Strict):
@@ -100,7 +125,7 @@ class MissionSpec(_Strict):
     policy: PolicySection = Field(default_factory=PolicySection)
     fusion: FusionSection = Field(default_factory=FusionSection)
     reduction: ReductionSection = Field(default_factory=ReductionSection)
-    preference_epsilon: float = Field(default=0.01, gt=0, lt=1)
+    preference_epsilon: float = _PREFERENCE[1]
     reporters: dict[str, ReporterSection] = Field(default_factory=dict)
 
     @field_validator("labels")
