@@ -739,6 +739,45 @@ def _merge(
     return w, m, symmetrize(p)
 
 
+@njit(cache=True, error_model="numpy")
+def _merged_covs(
+    w: FloatArray,
+    m: FloatArray,
+    p: FloatArray,
+    i: IntArray,
+    j: IntArray,
+    w_out: FloatArray,
+    p_out: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Weights and covariances of :func:`_merge` of mixands i[b, q] and j[b, q] of mixture b,
+    without gathering the inputs: the same IEEE operations in the same order (products and
+    sums as numpy evaluates the expression, then the symmetrisation)."""  # fmt: skip
+    n_b, n_q = i.shape
+    d = m.shape[2]
+    t = np.empty((d, d))
+    for b in range(n_b):
+        for q in range(n_q):
+            ii, jj = i[b, q], j[b, q]
+            wi, wj = w[b, ii], w[b, jj]
+            wt = wi + wj
+            if wt > 0:
+                a = wi / wt
+                c = wj / wt
+            else:
+                a = 1.0
+                c = 0.0
+            w_out[b, q] = wt
+            ac = a * c
+            for k in range(d):
+                dk = m[b, ii, k] - m[b, jj, k]
+                for l in range(d):
+                    dl = m[b, ii, l] - m[b, jj, l]
+                    t[k, l] = (a * p[b, ii, k, l] + c * p[b, jj, k, l]) + ac * (dk * dl)
+            for k in range(d):
+                for l in range(d):
+                    p_out[b, q, k, l] = 0.5 * (t[k, l] + t[l, k])
+
+
 def _runnalls_batch(mixtures: list[GaussianMixture], limit: int) -> list[GaussianMixture]:
     """``runnalls_reduce(mix, limit)`` of B mixtures of the same size n > limit, together.
 
@@ -757,7 +796,11 @@ def _runnalls_batch(mixtures: list[GaussianMixture], limit: int) -> list[Gaussia
     def pair_cost(i: IntArray, j: IntArray) -> FloatArray:
         """Costs (B, P) of merging i[b, q] with j[b, q]."""
         bb = batch[:, None]
-        w_ij, _, p_ij = _merge(w[bb, i], m[bb, i], p[bb, i], w[bb, j], m[bb, j], p[bb, j])
+        i = np.ascontiguousarray(i, dtype=np.int64)
+        j = np.ascontiguousarray(j, dtype=np.int64)
+        w_ij = np.empty(i.shape)
+        p_ij = np.empty((*i.shape, p.shape[-1], p.shape[-1]))
+        _merged_covs(w, m, p, i, j, w_ij, p_ij)
         ld = _logdet(p_ij)
         cost = 0.5 * (w_ij * ld - w[bb, i] * logdet[bb, i] - w[bb, j] * logdet[bb, j])
         return np.asarray(cost, dtype=np.float64)
