@@ -30,6 +30,7 @@ import platform
 import statistics
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -155,6 +156,41 @@ def profile(horizon: int, lock_runs: int) -> None:
     print("| **total (under the profiler)** | " + " | ".join(f"{totals[n]:.1f}" for n in names))
 
 
+#: Other experiments of ``oacmab reproduce``: (name, (K, C, F), FP, agents).
+CASES = (
+    ("human-benefit K15-C3-F12", (15, 3, 12), 0.0,
+     [f"{p}/{f}" for p in ("egreedy", "ucb", "softmax", "ts", "aif") for f in ("none", "psda")]),
+    ("varying-fp FP0.4 (mixtures)", (5, 3, 4), 0.4,
+     [f"{p}/{f}" for p in ("aif", "ts") for f in ("none", "naive", "psda")]),
+)  # fmt: skip
+
+
+def _each(*args: Any) -> None:
+    """``simulate`` run by run: args are those of ``simulate_batch``."""
+    *job, seeds = args
+    for seed in seeds:
+        simulate(*job, seed)
+
+
+def cases(lock_runs: int, per_runs: int, horizon: int = 100) -> None:
+    """CPU seconds per run of other experiments' scenarios, per-run vs lockstep (T = 100)."""
+    print(f"\n### Other experiments: CPU seconds per run (T = {horizon})\n")
+    print(f"| scenario | agents | per-run ({per_runs} runs) | lockstep (R = {lock_runs}) | ratio |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for name, (k, c, f), fp, names in CASES:
+        scenario = ScenarioSpec(n_sites=k, n_context=c, n_labels=f)
+        channel = ChannelSpec(fp_rate=fp)
+        agents = [AgentSpec.parse(a) for a in names]
+        seeds = [np.random.SeedSequence(2026, spawn_key=(0, r)) for r in range(lock_runs)]
+        simulate(scenario, channel, agents, 5, seeds[0])
+        simulate_batch(scenario, channel, agents, 5, seeds[:2])
+        job = (scenario, channel, agents, horizon)
+        _, per = _timed(partial(_each, *job, seeds[:per_runs]))
+        _, lock = _timed(partial(simulate_batch, *job, seeds))
+        per, lock = per / per_runs, lock / lock_runs
+        print(f"| {name} | {len(agents)} | {per:.3f} | {lock:.3f} | {per / lock:.1f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fraction", type=float, default=0.2, help="of the 1000 runs (lockstep)")
@@ -166,9 +202,17 @@ def main() -> None:
     parser.add_argument(
         "--profile", action="store_true", help="only the profile of a step, per-run vs lockstep"
     )
+    parser.add_argument(
+        "--cases",
+        action="store_true",
+        help="only other experiments' scenarios (human-benefit K=15, varying-fp FP 0.4)",
+    )
     args = parser.parse_args()
     if args.profile:
         profile(200 if not args.quick else 30, args.lock_runs if not args.quick else 10)
+        return
+    if args.cases:
+        cases(50 if not args.quick else 4, 4 if not args.quick else 1)
         return
     horizon = PAPER_HORIZON
     tp_horizon, per_runs = 200, 2
