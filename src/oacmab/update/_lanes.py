@@ -23,7 +23,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from .._validate import FloatArray
-from ._simd import VW, vabs, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
+from ._simd import VW, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
 
 _JIT = {"cache": True, "error_model": "numpy"}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
@@ -324,6 +324,5 @@ __all__ = [
     "softmax",
     "sym_matvec",
     "tri_inverse",
-    "vabs",
     "vexp",
 ]

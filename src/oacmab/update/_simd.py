@@ -183,20 +183,6 @@ def _vpow2_typing(typingctx, k):  # type: ignore[no-untyped-def]  # pragma: no c
 vpow2: Any = intrinsic(_vpow2_typing)
 
 
-def _lane_typing(typingctx, v, i):  # type: ignore[no-untyped-def]  # pragma: no cover
-    """Lane ``i`` of ``v`` as a float."""
-    if v != f64vec:
-        return None
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.extract_element(args[0], args[1])
-
-    return types.float64(f64vec, types.intp), codegen
-
-
-lane: Any = intrinsic(_lane_typing)
-
-
 @overload(operator.add)
 def _add(a, b):  # type: ignore[no-untyped-def]
     if a == f64vec and b == f64vec:
