@@ -256,3 +256,28 @@ def test_efe_sums_do_not_depend_on_how_many_arms_share_them(n_mix: int, n_labels
         for s in range(0, arms, 5 * 97):
             small = _efe_tail(log_w[s : s + 5], log_c[s : s + 5], kl[s : s + 5], pref, renorm)
             np.testing.assert_array_equal(small, big[s : s + 5])
+
+
+def test_reporters_anonymous_given_and_learned() -> None:
+    from oacmab.fusion import GivenFP, LearnedFP
+    from oacmab.sim.specs import ReporterSpec
+
+    channel = ChannelSpec(
+        reporters=(
+            ReporterSpec(name="ann", fp_rate=0.1, share=1.0),
+            ReporterSpec(name="bob", fp_rate=0.4, share=2.0),
+            ReporterSpec(name="cy", fp_rate=0.8, share=1.0),
+        )
+    )
+    agents = [
+        AgentSpec.parse("aif/psda", assumed_fp_rate=0.4),  # anonymous: one assumed FP
+        AgentSpec.parse("ts/psda", reporter=GivenFP()),  # each reporter's true FP
+        AgentSpec.parse("ucb/psda", reporter=LearnedFP()),
+        AgentSpec.parse("egreedy/naive", reporter=LearnedFP()),  # naive: nothing to learn
+    ]
+    seeds = _seeds(18, 3)
+    _compare(channel, agents, 30, seeds)
+    got = simulate_batch(SCENARIO, channel, agents, 30, seeds)[0].reports
+    assert set(got["reporter"]) == {"ann", "bob", "cy"}
+    learned = got[got["agent"] == "ucb/psda"]["learned_fp"]
+    assert learned.notna().all() and learned.nunique() > 1

@@ -70,9 +70,12 @@ _SCENARIO_FIELDS = frozenset(
      "context_prob"}
 )  # fmt: skip
 _CHANNEL_FIELDS = frozenset(
-    {"enabled", "downlink_interval", "report_delay", "fp_rate", "reports_per_visit", "report_on"}
+    {"enabled", "downlink_interval", "report_delay", "fp_rate", "reports_per_visit", "report_on",
+     "reporters"}
+)  # fmt: skip
+_AGENT_FIELDS = frozenset(
+    {"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate", "reporter"}
 )
-_AGENT_FIELDS = frozenset({"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate"})
 _POLICIES = (
     ActiveInference,
     ThompsonSampling,
@@ -185,6 +188,8 @@ class _World:
     #: site been visited at that step (what ``make_reports`` draws from the same uniforms)
     report_label: IntArray
     report_correct: np.ndarray
+    #: (T+1, K, R_v): the index of the channel reporter of that report (0 without reporters)
+    report_who: IntArray
 
     @classmethod
     def draw(
@@ -203,7 +208,14 @@ class _World:
         true_label = (cdf <= (noise.u_true_label[..., None] * cdf[..., -1:])).sum(axis=-1)
         true_label = np.minimum(true_label, n_labels - 1)
         wrong_label = np.minimum((noise.u_uniform_label * n_labels).astype(np.int64), n_labels - 1)
-        correct = noise.u_wrong >= channel.fp_rate
+        if channel.reporters:  # draw_label over the shares, then that reporter's FP
+            shares = np.cumsum([r.share for r in channel.reporters])
+            who = (shares <= (noise.u_reporter[..., None] * shares[-1])).sum(axis=-1)
+            who = np.minimum(who, len(channel.reporters) - 1)
+            fp: Any = np.array([r.fp_rate for r in channel.reporters])[who]
+        else:
+            who, fp = np.zeros(noise.u_wrong.shape, dtype=np.int64), channel.fp_rate
+        correct = noise.u_wrong >= fp
         return cls(
             sites,
             Timeline.constant(sites, horizon),
@@ -211,6 +223,7 @@ class _World:
             frozenset(downlink_steps(channel, horizon)),
             np.where(correct, true_label, wrong_label),
             correct,
+            who,
         )
 
 
@@ -348,8 +361,14 @@ class _Lockstep:
         first = worlds[0].sites
         self.n_sites, self.n_labels = first.n_sites, first.n_labels
         self.agent0 = agent0 = spec.make_agent(
-            first.contexts, first.n_labels, first.preferred_label, channel.fp_rate, first.psi
-        )
+            first.contexts, first.n_labels, first.preferred_label, channel.fp_rate, first.psi,
+            reporters=channel.reporters,
+        )  # fmt: skip
+        #: the channel's reporter names; the agents' declared reporters per run (learned ones
+        #: change run by run), empty for an anonymous source
+        self.names = [r.name for r in channel.reporters] or [""]
+        self.declared = bool(agent0.reporters)
+        self.reporters = [dict(agent0.reporters) for _ in range(len(worlds))]
         self.policy, self.fusion, self.reducer = agent0.policy, agent0.fusion, agent0.reducer
         self.preference = agent0.preference
         self.preferred = agent0.preferred_label
@@ -366,7 +385,7 @@ class _Lockstep:
         prior = agent0.beliefs[0]
         #: single-Gaussian beliefs throughout: arrays; else one mixture per (run, site)
         self.gaussian = prior.n_components == 1 and (
-            not isinstance(self.fusion, PSDA) or fp in (0.0, 1.0)
+            not isinstance(self.fusion, PSDA) or (fp in (0.0, 1.0) and not self.declared)
         )
         if self.gaussian:
             self.mu = np.broadcast_to(prior.means[0], (*shape, prior.dim)).copy()
@@ -561,12 +580,23 @@ class _Lockstep:
         self.label_counts[runs, sites, labels] += 1.0
         self.label_trials[runs, sites] += 1.0
 
-    def fuse(self, runs: IntArray, sites: IntArray, labels: IntArray) -> FloatArray:
-        """Fuse one report (site, label) in each of ``runs`` (distinct); returns gamma1 (NaN
-        unless the rule is PSDA), as ``Agent.report`` does run by run."""
+    def fuse(
+        self, runs: IntArray, sites: IntArray, labels: IntArray, who: IntArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Fuse one report (site, label) of reporter ``who`` in each of ``runs`` (distinct), as
+        ``Agent.report`` does run by run; returns gamma1 (NaN unless the rule is PSDA) and the
+        FP the agent assumes for that reporter afterwards (NaN without declared reporters)."""
         fusion = self.fusion
         n = runs.shape[0]
         fp = fusion.fp_rate if isinstance(fusion, PSDA) else 0.0
+        fps = np.full(n, fp)
+        if self.declared:  # each report with its reporter's current FP (Agent._fusion_for)
+            fps = np.array(
+                [
+                    self.reporters[r][self.names[w]].fp_rate_estimate()
+                    for r, w in zip(runs, who, strict=True)
+                ]
+            )
         if self.gaussian:
             if isinstance(fusion, NaiveFusion) or fp == 0.0:
                 self._gauss_update(runs, sites, labels)
@@ -579,7 +609,7 @@ class _Lockstep:
             posts: list[GaussianMixture] = []
             for i, (mix, means, covs, log_c) in enumerate(self._mix_solve(runs, sites, labels)):
                 if isinstance(fusion, PSDA):
-                    post, g1 = _psda_combine(mix, means, covs, log_c, fp, self.n_labels)
+                    post, g1 = _psda_combine(mix, means, covs, log_c, fps[i], self.n_labels)
                 else:
                     with np.errstate(divide="ignore"):
                         log_w = np.log(mix.weights) + log_c
@@ -597,7 +627,14 @@ class _Lockstep:
         self.successes[runs, sites] += weight * (labels == self.preferred).astype(np.float64)
         self.label_counts[runs, sites, labels] += weight
         self.label_trials[runs, sites] += weight[:, None]
-        return gamma1
+        learned = np.full(n, np.nan)
+        if self.declared:
+            for i, (r, w) in enumerate(zip(runs, who, strict=True)):
+                name = self.names[w]
+                info = float(gamma1[i]) if isinstance(fusion, PSDA) else None
+                self.reporters[r][name] = self.reporters[r][name].learn(info)
+                learned[i] = self.reporters[r][name].fp_rate_estimate()
+        return gamma1, learned
 
     # ---------------------------------------------------------------------------- run
     def run(self) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -614,9 +651,10 @@ class _Lockstep:
         if self.fuses and downlinks:
             rep_label = np.stack([w.report_label for w in self.worlds])  # (R, T+1, K, R_v)
             rep_correct = np.stack([w.report_correct for w in self.worlds])
+            rep_who = np.stack([w.report_who for w in self.worlds])
         # reports due at a step: (step_ref (n,), sites (R, n), labels (R, n), correct (R, n))
-        pending: dict[int, tuple[IntArray, IntArray, IntArray, np.ndarray]] = {}
-        fused: list[tuple[int, IntArray, IntArray, IntArray, np.ndarray, FloatArray]] = []
+        pending: dict[int, tuple[IntArray, IntArray, IntArray, np.ndarray, IntArray]] = {}
+        fused: list[tuple[Any, ...]] = []
         for t in range(1, horizon + 1):
             tic = time.perf_counter()
             sites = self.decide(t)
@@ -641,15 +679,17 @@ class _Lockstep:
                 where = np.repeat(where, n_each, axis=1)
                 j = np.tile(np.arange(n_each), where.shape[1] // n_each)
                 pick = (runs[:, None], steps[None, :], where, j[None, :])
-                pending[arrive] = (steps, where, rep_label[pick], rep_correct[pick])
+                pending[arrive] = (
+                    steps, where, rep_label[pick], rep_correct[pick], rep_who[pick]
+                )  # fmt: skip
             due = pending.pop(t, None)
             if due is None:
                 continue
-            step_ref, where, rep_lab, correct = due
-            gamma1 = np.empty(where.shape)
+            step_ref, where, rep_lab, correct, who = due
+            gamma1, learned = np.empty(where.shape), np.empty(where.shape)
             for i in range(where.shape[1]):  # one report of every run at a time, in order
-                gamma1[:, i] = self.fuse(runs, where[:, i], rep_lab[:, i])
-            fused.append((t, step_ref, where, rep_lab, correct, gamma1))
+                gamma1[:, i], learned[:, i] = self.fuse(runs, where[:, i], rep_lab[:, i], who[:, i])
+            fused.append((t, step_ref, where, rep_lab, correct, gamma1, who, learned))
         frames, columns = [], []
         t_col = np.arange(1, horizon + 1, dtype=np.int64)
         for r, w in enumerate(self.worlds):
@@ -676,9 +716,9 @@ class _Lockstep:
                     "label": _cat([f[3][r] for f in fused]),
                     "correct": _cat([f[4][r] for f in fused], np.bool_),
                     "gamma1": _cat([f[5][r] for f in fused], np.float64),
-                    "reporter": np.full(n, "", dtype=object),
+                    "reporter": np.array(self.names, dtype=object)[_cat([f[6][r] for f in fused])],
                     "negative": np.zeros(n, dtype=np.bool_),
-                    "learned_fp": np.full(n, np.nan),
+                    "learned_fp": _cat([f[7][r] for f in fused], np.float64),
                 }
             )
         return frames, columns
