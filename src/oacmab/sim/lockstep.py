@@ -22,7 +22,7 @@ solve for the R runs' belief updates and one for their decisions, not R of each:
 
 Features the lockstep path does not cover fall back to per-run :func:`~oacmab.sim.simulate`
 (:func:`lockstep_unsupported` says why): dynamic scenarios (preference schedules, switching or
-drifting sites), reporters and negative reports, forgetting, declared reporters, beliefs to
+drifting sites), negative reports, forgetting, beliefs to
 record, components other than the registered ones, and any specification field it does not
 know set away from its default.
 """
@@ -121,7 +121,7 @@ def lockstep_unsupported(
         return "the channel is not a plain ChannelSpec"
     bad = _non_default(channel, _CHANNEL_FIELDS)
     if bad:
-        return f"channel fields {bad} (reporters, negative reports, ...)"
+        return f"channel fields {bad} (negative reports, ...)"
     if tuple(record_beliefs):
         return "beliefs are recorded"
     for spec in agents:
@@ -129,7 +129,7 @@ def lockstep_unsupported(
             return f"agent {spec!r} is not a plain AgentSpec"
         bad = _non_default(spec, _AGENT_FIELDS)
         if bad:
-            return f"agent {spec.name}: fields {bad} (forgetting, reporters, ...)"
+            return f"agent {spec.name}: fields {bad} (forgetting, ...)"
         if type(spec.policy) not in _POLICIES:
             return f"agent {spec.name}: policy {type(spec.policy).__name__}"
         if type(spec.fusion) not in _FUSIONS:
