@@ -281,3 +281,14 @@ def test_reporters_anonymous_given_and_learned() -> None:
     assert set(got["reporter"]) == {"ann", "bob", "cy"}
     learned = got[got["agent"] == "ucb/psda"]["learned_fp"]
     assert learned.notna().all() and learned.nunique() > 1
+
+
+def test_a_belief_beyond_the_numerical_domain_raises_as_per_run() -> None:
+    from oacmab.agent import IsotropicPrior
+
+    agents = [AgentSpec.parse("ucb/naive", prior=IsotropicPrior(cov_scale=1e9))]
+    seeds = _seeds(19, 2)
+    with pytest.raises(ValueError, match="numerical domain"):
+        simulate(SCENARIO, ChannelSpec(), agents, 5, seeds[0])
+    with pytest.raises(ValueError, match="numerical domain"):
+        simulate_batch(SCENARIO, ChannelSpec(), agents, 5, seeds)

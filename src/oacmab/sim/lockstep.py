@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,6 +42,7 @@ from scipy.special import softmax
 
 from .._numeric import logsumexp
 from .._validate import FloatArray, IntArray, check_int
+from ..errors import ConvergenceError, ConvergenceWarning
 from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities
 from ..mixture import GaussianMixture, symmetrize
 from ..policy import (
@@ -55,7 +57,8 @@ from ..policy import (
     argmin_within_tolerance,
 )
 from ..reduction import Runnalls
-from ..update import laplace_batch, logit_prior, solve_logits
+from ..update import LaplaceResult, LaplaceStatus, laplace_batch, logit_prior, solve_logits
+from ..update.domain import LOGIT_VARIANCE_MAX, check_domain
 from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
 from .scenario import Scenario, sample_scenario
@@ -253,6 +256,28 @@ def _result(world: _World, steps: list[dict[str, Any]], reports: list[dict[str, 
 
 
 # ----------------------------------------------------------------------------- kernels
+def _checked_batch(
+    means: FloatArray, covs: FloatArray, xs: FloatArray, labels: IntArray, n_labels: int
+) -> LaplaceResult:
+    """``laplace_batch`` with the checks of the fusion rules' checked solve, row by row: a
+    belief beyond the numerical domain is a ``ValueError``, a solve that did not converge a
+    :class:`~oacmab.errors.ConvergenceError` (where ``simulate`` would raise, so does this)."""
+    bound = np.abs(covs).sum(axis=-1).max(axis=-1) * np.einsum("bc,bc->b", xs, xs)
+    for row in np.flatnonzero(bound > LOGIT_VARIANCE_MAX):
+        check_domain(covs[row : row + 1], xs[row], "belief")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # raised as an error below
+        res = laplace_batch(means, covs, xs, labels, n_labels)
+    if not np.all(res.success):
+        bad = int(np.flatnonzero(~res.success)[0])
+        status = LaplaceStatus(int(res.status[bad]))
+        raise ConvergenceError(
+            f"the Laplace solve of mixand {bad} did not converge ({status.name}: "
+            f"{status.message}); the belief is unchanged"
+        )
+    return res
+
+
 @njit(cache=True, error_model="numpy")
 def _moments_rows(
     means: FloatArray, covs: FloatArray, xs: FloatArray, m0: FloatArray, s0: FloatArray
@@ -511,7 +536,7 @@ class _Lockstep:
     # ------------------------------------------------------------------------ updates
     def _gauss_update(self, runs: IntArray, sites: IntArray, labels: IntArray) -> None:
         """Laplace update of the single-Gaussian beliefs (runs[i], sites[i]) by labels[i]."""
-        res = laplace_batch(
+        res = _checked_batch(
             self.mu[runs, sites], self.sig[runs, sites], self.contexts[runs, sites],
             labels, self.n_labels,
         )  # fmt: skip
@@ -524,7 +549,7 @@ class _Lockstep:
         """Per item: the belief and its mixands' Laplace posteriors (means, covs, log C)."""
         mixes = [self.mix[r][k] for r, k in zip(runs, sites, strict=True)]
         n_mix = np.array([m.n_components for m in mixes], dtype=np.int64)
-        res = laplace_batch(
+        res = _checked_batch(
             np.concatenate([m.means for m in mixes]),
             np.concatenate([m.covs for m in mixes]),
             np.repeat(self.contexts[runs, sites], n_mix, axis=0),
