@@ -102,11 +102,21 @@ def test_result_independent_of_batch_composition() -> None:
     _assert_same(together[2], alone[0])
 
 
+def test_negative_reports() -> None:
+    agents = [AgentSpec.parse(f"{p}/{f}") for p in ("aif", "ts", "ucb") for f in ("naive", "psda")]
+    for fp in (0.0, 0.3):
+        channel = ChannelSpec(fp_rate=fp, negative_prob=0.5)
+        _compare(channel, agents, 24, _seeds(20, 3))
+        reports = simulate_batch(SCENARIO, channel, agents, 24, _seeds(20, 1))[0].reports
+        assert reports["negative"].any() and not reports["negative"].all()
+
+
 def test_unsupported_features_fall_back_to_per_run() -> None:
-    channel = ChannelSpec(fp_rate=0.2, negative_prob=0.5)
-    agents = [AgentSpec.parse("aif/psda"), AgentSpec.parse("ts/naive")]
+    channel = ChannelSpec(fp_rate=0.2)
+    forgetful = Forgetting(0.1)
+    agents = [AgentSpec.parse("aif/psda", forgetting=forgetful), AgentSpec.parse("ts/naive")]
     reason = lockstep_unsupported(SCENARIO, channel, agents)
-    assert reason is not None and "negative_prob" in reason
+    assert reason is not None and "forgetting" in reason
     seeds = _seeds(17, 2)
     got = simulate_batch(SCENARIO, channel, agents, 15, seeds)
     for seed, res in zip(seeds, got, strict=True):
@@ -115,8 +125,6 @@ def test_unsupported_features_fall_back_to_per_run() -> None:
             res.steps.drop(columns="decision_seconds"), ref.steps.drop(columns="decision_seconds")
         )
         pd.testing.assert_frame_equal(res.reports, ref.reports)
-    forgetting = [AgentSpec.parse("aif/psda", forgetting=Forgetting(0.1))]
-    assert "forgetting" in str(lockstep_unsupported(SCENARIO, ChannelSpec(), forgetting))
     dynamic = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, preference_every=5)
     assert lockstep_unsupported(dynamic, ChannelSpec(), agents) is not None
     assert lockstep_unsupported(SCENARIO, ChannelSpec(), agents, record_beliefs=(1,)) is not None

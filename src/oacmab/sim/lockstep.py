@@ -30,6 +30,7 @@ know set away from its default.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 import warnings
 from collections.abc import Sequence
@@ -74,7 +75,7 @@ _SCENARIO_FIELDS = frozenset(
 )  # fmt: skip
 _CHANNEL_FIELDS = frozenset(
     {"enabled", "downlink_interval", "report_delay", "fp_rate", "reports_per_visit", "report_on",
-     "reporters"}
+     "reporters", "negative_prob"}
 )  # fmt: skip
 _AGENT_FIELDS = frozenset(
     {"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate", "reporter"}
@@ -193,6 +194,8 @@ class _World:
     report_correct: np.ndarray
     #: (T+1, K, R_v): the index of the channel reporter of that report (0 without reporters)
     report_who: IntArray
+    #: (T+1, K, R_v): whether that report is negative ("the site does not show label")
+    report_negative: np.ndarray
 
     @classmethod
     def draw(
@@ -219,6 +222,14 @@ class _World:
         else:
             who, fp = np.zeros(noise.u_wrong.shape, dtype=np.int64), channel.fp_rate
         correct = noise.u_wrong >= fp
+        negative = noise.u_negative < channel.negative_prob
+        if np.any(negative):  # a correct negative report names a label other than a fresh draw
+            other = np.minimum(
+                (noise.u_other_label * (n_labels - 1)).astype(np.int64), n_labels - 2
+            )
+            true_label = np.where(
+                negative, np.where(other < true_label, other, other + 1), true_label
+            )
         return cls(
             sites,
             Timeline.constant(sites, horizon),
@@ -227,6 +238,7 @@ class _World:
             np.where(correct, true_label, wrong_label),
             correct,
             who,
+            negative,
         )
 
 
@@ -409,8 +421,10 @@ class _Lockstep:
         fp = self.fusion.fp_rate if isinstance(self.fusion, PSDA) else 0.0
         prior = agent0.beliefs[0]
         #: single-Gaussian beliefs throughout: arrays; else one mixture per (run, site)
-        self.gaussian = prior.n_components == 1 and (
-            not isinstance(self.fusion, PSDA) or (fp in (0.0, 1.0) and not self.declared)
+        self.gaussian = (
+            prior.n_components == 1
+            and channel.negative_prob == 0
+            and (not isinstance(self.fusion, PSDA) or (fp in (0.0, 1.0) and not self.declared))
         )
         if self.gaussian:
             self.mu = np.broadcast_to(prior.means[0], (*shape, prior.dim)).copy()
@@ -544,17 +558,38 @@ class _Lockstep:
         self.sig[runs, sites] = res.cov
 
     def _mix_solve(
-        self, runs: IntArray, sites: IntArray, labels: IntArray
+        self,
+        runs: IntArray,
+        sites: IntArray,
+        labels: IntArray,
+        negative: np.ndarray | None = None,
     ) -> list[tuple[GaussianMixture, FloatArray, FloatArray, FloatArray]]:
-        """Per item: the belief and its mixands' Laplace posteriors (means, covs, log C)."""
+        """Per item: the belief and its mixands' Laplace posteriors (means, covs, log C): by
+        the label, or for a negative report by every other label (mixand-major, as
+        ``oacmab.fusion.negative`` scatters them)."""
         mixes = [self.mix[r][k] for r, k in zip(runs, sites, strict=True)]
-        n_mix = np.array([m.n_components for m in mixes], dtype=np.int64)
+        n_labels = self.n_labels
+        if negative is None:
+            negative = np.zeros(len(mixes), dtype=bool)
+        means, covs, rows_labels, n_rows = [], [], [], []
+        for mix, label, neg in zip(mixes, labels, negative, strict=True):
+            if neg:
+                others = np.array([g for g in range(n_labels) if g != label], dtype=np.int64)
+                means.append(np.repeat(np.asarray(mix.means), others.shape[0], axis=0))
+                covs.append(np.repeat(np.asarray(mix.covs), others.shape[0], axis=0))
+                rows_labels.append(np.tile(others, mix.n_components))
+            else:
+                means.append(mix.means)
+                covs.append(mix.covs)
+                rows_labels.append(np.full(mix.n_components, label, dtype=np.int64))
+            n_rows.append(rows_labels[-1].shape[0])
+        n_mix = np.array(n_rows, dtype=np.int64)
         res = _checked_batch(
-            np.concatenate([m.means for m in mixes]),
-            np.concatenate([m.covs for m in mixes]),
+            np.concatenate(means),
+            np.concatenate(covs),
             np.repeat(self.contexts[runs, sites], n_mix, axis=0),
-            np.repeat(labels, n_mix),
-            self.n_labels,
+            np.concatenate(rows_labels),
+            n_labels,
         )
         out = []
         start = 0
@@ -606,7 +641,12 @@ class _Lockstep:
         self.label_trials[runs, sites] += 1.0
 
     def fuse(
-        self, runs: IntArray, sites: IntArray, labels: IntArray, who: IntArray
+        self,
+        runs: IntArray,
+        sites: IntArray,
+        labels: IntArray,
+        who: IntArray,
+        negative: np.ndarray,
     ) -> tuple[FloatArray, FloatArray]:
         """Fuse one report (site, label) of reporter ``who`` in each of ``runs`` (distinct), as
         ``Agent.report`` does run by run; returns gamma1 (NaN unless the rule is PSDA) and the
@@ -632,8 +672,14 @@ class _Lockstep:
         else:
             gamma1 = np.empty(n)
             posts: list[GaussianMixture] = []
-            for i, (mix, means, covs, log_c) in enumerate(self._mix_solve(runs, sites, labels)):
-                if isinstance(fusion, PSDA):
+            solved = self._mix_solve(runs, sites, labels, negative)
+            for i, (mix, means, covs, log_c) in enumerate(solved):
+                if negative[i]:
+                    post, g1 = _negative_combine(
+                        mix, means, covs, log_c, fps[i] if isinstance(fusion, PSDA) else None,
+                        self.n_labels,
+                    )  # fmt: skip
+                elif isinstance(fusion, PSDA):
                     post, g1 = _psda_combine(mix, means, covs, log_c, fps[i], self.n_labels)
                 else:
                     with np.errstate(divide="ignore"):
@@ -648,10 +694,15 @@ class _Lockstep:
             for r, k, post in zip(runs, sites, self._reduce(posts), strict=True):
                 self.mix[r][k] = post
             weight = np.ones(n) if isinstance(fusion, NaiveFusion) else gamma1
-        self.counts[runs, sites] += weight
-        self.successes[runs, sites] += weight * (labels == self.preferred).astype(np.float64)
-        self.label_counts[runs, sites, labels] += weight
-        self.label_trials[runs, sites] += weight[:, None]
+        # Agent.report's tallies; a negative report counts as a failure if it names f_p and
+        # as a trial of the label it names only (adding 0.0 elsewhere changes no bit)
+        preferred = (labels == self.preferred).astype(np.float64)
+        pos = np.where(negative, 0.0, weight)
+        self.counts[runs, sites] += np.where(negative, weight * preferred, weight)
+        self.successes[runs, sites] += pos * preferred
+        self.label_counts[runs, sites, labels] += pos
+        self.label_trials[runs, sites] += pos[:, None]
+        self.label_trials[runs, sites, labels] += np.where(negative, weight, 0.0)
         learned = np.full(n, np.nan)
         if self.declared:
             for i, (r, w) in enumerate(zip(runs, who, strict=True)):
@@ -677,8 +728,9 @@ class _Lockstep:
             rep_label = np.stack([w.report_label for w in self.worlds])  # (R, T+1, K, R_v)
             rep_correct = np.stack([w.report_correct for w in self.worlds])
             rep_who = np.stack([w.report_who for w in self.worlds])
+            rep_neg = np.stack([w.report_negative for w in self.worlds])
         # reports due at a step: (step_ref (n,), sites (R, n), labels (R, n), correct (R, n))
-        pending: dict[int, tuple[IntArray, IntArray, IntArray, np.ndarray, IntArray]] = {}
+        pending: dict[int, tuple[Any, ...]] = {}
         fused: list[tuple[Any, ...]] = []
         for t in range(1, horizon + 1):
             tic = time.perf_counter()
@@ -705,16 +757,19 @@ class _Lockstep:
                 j = np.tile(np.arange(n_each), where.shape[1] // n_each)
                 pick = (runs[:, None], steps[None, :], where, j[None, :])
                 pending[arrive] = (
-                    steps, where, rep_label[pick], rep_correct[pick], rep_who[pick]
+                    steps, where, rep_label[pick], rep_correct[pick], rep_who[pick],
+                    rep_neg[pick],
                 )  # fmt: skip
             due = pending.pop(t, None)
             if due is None:
                 continue
-            step_ref, where, rep_lab, correct, who = due
+            step_ref, where, rep_lab, correct, who, neg = due
             gamma1, learned = np.empty(where.shape), np.empty(where.shape)
             for i in range(where.shape[1]):  # one report of every run at a time, in order
-                gamma1[:, i], learned[:, i] = self.fuse(runs, where[:, i], rep_lab[:, i], who[:, i])
-            fused.append((t, step_ref, where, rep_lab, correct, gamma1, who, learned))
+                gamma1[:, i], learned[:, i] = self.fuse(
+                    runs, where[:, i], rep_lab[:, i], who[:, i], neg[:, i]
+                )
+            fused.append((t, step_ref, where, rep_lab, correct, gamma1, who, learned, neg))
         frames, columns = [], []
         t_col = np.arange(1, horizon + 1, dtype=np.int64)
         for r, w in enumerate(self.worlds):
@@ -742,7 +797,7 @@ class _Lockstep:
                     "correct": _cat([f[4][r] for f in fused], np.bool_),
                     "gamma1": _cat([f[5][r] for f in fused], np.float64),
                     "reporter": np.array(self.names, dtype=object)[_cat([f[6][r] for f in fused])],
-                    "negative": np.zeros(n, dtype=np.bool_),
+                    "negative": _cat([f[8][r] for f in fused], np.bool_),
                     "learned_fp": _cat([f[7][r] for f in fused], np.float64),
                 }
             )
@@ -903,3 +958,38 @@ def _runnalls_batch(mixtures: list[GaussianMixture], limit: int) -> list[Gaussia
         weights = w[b, keep]
         out.append(GaussianMixture.unchecked(weights / weights.sum(), m[b, keep], p[b, keep]))
     return out
+
+
+def _negative_combine(
+    mix: GaussianMixture,
+    post_means: FloatArray,
+    post_covs: FloatArray,
+    log_c: FloatArray,
+    fp: float | None,
+    n_labels: int,
+) -> tuple[GaussianMixture, float]:
+    """The posterior of a negative report naming one label, from the scattered solves (every
+    mixand by every other label, mixand-major): naive (``fp`` None; gamma1 NaN) or PSDA, by
+    the formulas of :mod:`oacmab.fusion.negative` with one named label."""
+    n_other = n_labels - 1
+    with np.errstate(divide="ignore"):
+        log_wc = np.repeat(np.log(mix.weights), n_other) + log_c
+    log_lambda = float(logsumexp(log_wc))
+    if fp is None:
+        weights = np.exp(log_wc - log_lambda)
+        return GaussianMixture.unchecked(weights, post_means, post_covs).prune(), float("nan")
+    with np.errstate(divide="ignore"):
+        log_g = np.array(
+            [
+                np.log(fp) - math.log(math.comb(n_labels, 1)),
+                np.log1p(-fp) + log_lambda - math.log(math.comb(n_labels - 1, 1)),
+            ]
+        )
+    log_evidence = float(logsumexp(log_g))
+    gamma = np.exp(log_g - log_evidence)
+    w_post = np.exp(log_wc - log_lambda)
+    weights = np.concatenate([gamma[0] * mix.weights, gamma[1] * w_post])
+    weights = weights / weights.sum()
+    means = np.concatenate([mix.means, post_means])
+    covs = np.concatenate([mix.covs, post_covs])
+    return GaussianMixture.unchecked(weights, means, covs).prune(), float(gamma[1])
