@@ -9,10 +9,13 @@ solve for the R runs' belief updates and one for their decisions, not R of each:
   from the run's own generator (:func:`~oacmab.sim.agent_seed`), in the same order;
 * single-Gaussian beliefs (no fusion, naive fusion, PSDA assuming FP = 0 or 1: PSDA drops the
   mixands of zero weight) are kept as arrays ``(R, K, d)`` and ``(R, K, d, d)``; mixture beliefs
-  (PSDA at 0 < FP < 1) as one :class:`~oacmab.mixture.GaussianMixture` per (run, site), their
-  mixands stacked into the same batched solves, with the weight arithmetic, pruning and the
-  reduction (Runnalls, sequential by nature) done per (run, site) by the same formulas as
-  :mod:`oacmab.fusion`;
+  (PSDA at 0 < FP < 1, declared reporters, negative reports) as one
+  :class:`~oacmab.mixture.GaussianMixture` per (run, site), their mixands stacked into the same
+  batched solves, with the weight arithmetic and pruning per (run, site) by the same formulas
+  as :mod:`oacmab.fusion`, and Runnalls' reductions of a step's mixtures of one size together
+  (the greedy loop elementwise over them);
+* the channel's reporters, the agents' declared reporters (one learned reliability per run)
+  and negative reports are covered;
 * the compiled Newton kernel solves each problem by the same scalar operations whatever else
   shares the batch (:mod:`oacmab.update._kernel`), the logit moments are computed by the same
   compiled function as :func:`~oacmab.update.solve_outcomes`, and every reduction over mixands
@@ -22,9 +25,8 @@ solve for the R runs' belief updates and one for their decisions, not R of each:
 
 Features the lockstep path does not cover fall back to per-run :func:`~oacmab.sim.simulate`
 (:func:`lockstep_unsupported` says why): dynamic scenarios (preference schedules, switching or
-drifting sites), negative reports, forgetting, beliefs to
-record, components other than the registered ones, and any specification field it does not
-know set away from its default.
+drifting sites), forgetting, beliefs to record, components other than the registered ones,
+and any specification field it does not know set away from its default.
 """
 
 from __future__ import annotations
@@ -125,7 +127,7 @@ def lockstep_unsupported(
         return "the channel is not a plain ChannelSpec"
     bad = _non_default(channel, _CHANNEL_FIELDS)
     if bad:
-        return f"channel fields {bad} (negative reports, ...)"
+        return f"channel fields {bad}"
     if tuple(record_beliefs):
         return "beliefs are recorded"
     for spec in agents:
