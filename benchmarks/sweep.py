@@ -165,11 +165,12 @@ CASES = (
 )  # fmt: skip
 
 
-def _each(*args: Any) -> None:
-    """``simulate`` run by run: args are those of ``simulate_batch``."""
-    *job, seeds = args
+def _each(
+    scenario: ScenarioSpec, channel: ChannelSpec, agents: Any, horizon: int, seeds: Any
+) -> None:
+    """``simulate`` run by run: the arguments of ``simulate_batch``."""
     for seed in seeds:
-        simulate(*job, seed)
+        simulate(scenario, channel, agents, horizon, seed)
 
 
 def cases(lock_runs: int, per_runs: int, horizon: int = 100) -> None:
