@@ -32,7 +32,7 @@ from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
-__all__ = ["Component", "Param", "ParamError", "Registry", "param", "params_of"]
+__all__ = ["Component", "Param", "ParamError", "Registry", "param", "params_of", "range_rule"]
 
 _C = TypeVar("_C", bound=type)
 
@@ -71,27 +71,23 @@ class Param:
         """``"in [0, 1]"``, ``"> 0"``, ``"one of 'argmin', 'sample'"``, or None."""
         if self.choices is not None:
             return "one of " + ", ".join(repr(c) for c in self.choices)
-        low = (
-            ("[", self.ge)
-            if self.ge is not None
-            else ("(", self.gt)
-            if self.gt is not None
-            else None
-        )
-        high = (
-            ("]", self.le)
-            if self.le is not None
-            else (")", self.lt)
-            if self.lt is not None
-            else None
-        )
-        if low and high:
-            return f"in {low[0]}{low[1]:g}, {high[1]:g}{high[0]}"
-        if low:
-            return f"{'>=' if low[0] == '[' else '>'} {low[1]:g}"
-        if high:
-            return f"{'<=' if high[0] == ']' else '<'} {high[1]:g}"
-        return None
+        return range_rule(self.ge, self.gt, self.le, self.lt)
+
+
+def range_rule(
+    ge: float | None, gt: float | None, le: float | None, lt: float | None
+) -> str | None:
+    """``"in [0, 1]"``, ``"> 0"``, ``"<= 5"`` for the given bounds, or None without any (the
+    one formatter of bounds, used by the components and the config's error messages)."""
+    low = ("[", ge) if ge is not None else ("(", gt) if gt is not None else None
+    high = ("]", le) if le is not None else (")", lt) if lt is not None else None
+    if low and high:
+        return f"in {low[0]}{low[1]:g}, {high[1]:g}{high[0]}"
+    if low:
+        return f"{'>=' if low[0] == '[' else '>'} {low[1]:g}"
+    if high:
+        return f"{'<=' if high[0] == ']' else '<'} {high[1]:g}"
+    return None
 
 
 def param(

@@ -10,6 +10,8 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
+from ..component import range_rule
+
 #: Keys of the flat layout of format 1 and where they went (named in the error message).
 MOVED = {
     "policy.epsilon": "policy.egreedy.epsilon",
@@ -175,15 +177,7 @@ def _range_text(field_info: Any) -> str | None:
         if typing.get_origin(annotation) is Annotated:
             collect(typing.get_args(annotation)[1:])
         stack.extend(typing.get_args(annotation))
-    low = ("[", found["ge"]) if "ge" in found else ("(", found["gt"]) if "gt" in found else None
-    high = ("]", found["le"]) if "le" in found else (")", found["lt"]) if "lt" in found else None
-    if low and high:
-        return f"in {low[0]}{low[1]:g}, {high[1]:g}{high[0]}"
-    if low:
-        return f"{'>=' if low[0] == '[' else '>'} {low[1]:g}"
-    if high:
-        return f"{'<=' if high[0] == ']' else '<'} {high[1]:g}"
-    return None
+    return range_rule(found.get("ge"), found.get("gt"), found.get("le"), found.get("lt"))
 
 
 _BOUNDS = {

@@ -6,6 +6,7 @@ functions (:func:`naive_update`, :func:`psda_update`; for negative reports
 (:data:`REPORTERS`: :class:`GivenFP`, :class:`LearnedFP`).
 """
 
+from ._common import solve_checked
 from .naive import naive_posterior, naive_update
 from .negative import (
     check_negative_labels,
@@ -39,4 +40,5 @@ __all__ = [
     "psda_negative_update",
     "psda_posterior",
     "psda_update",
+    "solve_checked",
 ]

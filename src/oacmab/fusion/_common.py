@@ -23,13 +23,17 @@ def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
 def solve_checked(
     means: FloatArray, covs: FloatArray, x: FloatArray, labels: Any, n_labels: int
 ) -> LaplaceResult:
-    """:func:`~oacmab.update.laplace_batch` for the fusion rules, refusing what could be
-    silently wrong: ``ValueError`` outside the numerical domain (docs/math.md 'The numerical
-    domain') and :class:`~oacmab.errors.ConvergenceError` when a solve did not converge. Either
-    way nothing is changed (the caller keeps its belief). means (B, d), covs (B, d, d)."""
+    """:func:`~oacmab.update.laplace_batch` for the fusion rules (and the lockstep simulator),
+    refusing what could be silently wrong: ``ValueError`` outside the numerical domain
+    (docs/math.md 'The numerical domain') and :class:`~oacmab.errors.ConvergenceError` when a
+    solve did not converge. Either way nothing is changed (the caller keeps its belief).
+    means (B, d), covs (B, d, d), x (C,) or one context per problem (B, C)."""
+    xs = np.atleast_2d(x)
     # Gershgorin: the largest absolute row sum bounds lambda_max(Sigma), cheaply
-    if float(np.abs(covs).sum(axis=-1).max()) * float(x @ x) > LOGIT_VARIANCE_MAX:
-        check_domain(covs, x, "belief")  # the exact bound; raises beyond the domain
+    bound = np.abs(covs).sum(axis=-1).max(axis=-1) * np.einsum("bc,bc->b", xs, xs)
+    for row in np.flatnonzero(bound > LOGIT_VARIANCE_MAX):
+        # the exact bound of that problem; raises beyond the domain
+        check_domain(covs[row : row + 1], xs[row if xs.shape[0] > 1 else 0], "belief")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # raised as an error below
         res = laplace_batch(means, covs, x, labels, n_labels)

@@ -34,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -45,8 +44,7 @@ from scipy.special import softmax
 
 from .._numeric import logsumexp
 from .._validate import FloatArray, IntArray, check_int
-from ..errors import ConvergenceError, ConvergenceWarning
-from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities
+from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities, solve_checked
 from ..mixture import GaussianMixture, symmetrize
 from ..policy import (
     UCB1,
@@ -60,8 +58,7 @@ from ..policy import (
     argmin_within_tolerance,
 )
 from ..reduction import Runnalls
-from ..update import LaplaceResult, LaplaceStatus, laplace_batch, logit_prior, solve_logits
-from ..update.domain import LOGIT_VARIANCE_MAX, check_domain
+from ..update import logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
 from .scenario import Scenario, sample_scenario
@@ -270,26 +267,8 @@ def _result(world: _World, steps: list[dict[str, Any]], reports: list[dict[str, 
 
 
 # ----------------------------------------------------------------------------- kernels
-def _checked_batch(
-    means: FloatArray, covs: FloatArray, xs: FloatArray, labels: IntArray, n_labels: int
-) -> LaplaceResult:
-    """``laplace_batch`` with the checks of the fusion rules' checked solve, row by row: a
-    belief beyond the numerical domain is a ``ValueError``, a solve that did not converge a
-    :class:`~oacmab.errors.ConvergenceError` (where ``simulate`` would raise, so does this)."""
-    bound = np.abs(covs).sum(axis=-1).max(axis=-1) * np.einsum("bc,bc->b", xs, xs)
-    for row in np.flatnonzero(bound > LOGIT_VARIANCE_MAX):
-        check_domain(covs[row : row + 1], xs[row], "belief")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)  # raised as an error below
-        res = laplace_batch(means, covs, xs, labels, n_labels)
-    if not np.all(res.success):
-        bad = int(np.flatnonzero(~res.success)[0])
-        status = LaplaceStatus(int(res.status[bad]))
-        raise ConvergenceError(
-            f"the Laplace solve of mixand {bad} did not converge ({status.name}: "
-            f"{status.message}); the belief is unchanged"
-        )
-    return res
+#: ``laplace_batch`` with the fusion rules' checks (domain, convergence), one context per row.
+_checked_batch = solve_checked
 
 
 @njit(cache=True, error_model="numpy")
