@@ -58,7 +58,7 @@ from ..policy import (
     argmin_within_tolerance,
 )
 from ..reduction import Runnalls
-from ..update import logit_prior, solve_logits
+from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
 from .scenario import Scenario, sample_scenario
@@ -278,40 +278,15 @@ def _moments_rows(
     """Logit prior of every mixand row ``p`` (means (P, d), covs (P, d, d)) under its own
     context ``xs[p]``, written to m0 (P, F) and s0 (P, F, F); returns degenerate (P,).
 
-    The operations, in order, of the compiled moments of :func:`~oacmab.update.solve_outcomes`
-    (``m0[f] = sum_c x_c mu[cF+f]``, ``S0[f, g] = sum_a x_a sum_c Sigma[aF+f, cF+g] x_c``,
-    then ``(S0 + S0') / 2``), so the logit priors are bit for bit the per-run ones (the
-    equality tests of ``tests/test_lockstep.py`` hold it to that)."""
+    Row by row the compiled moments that :func:`~oacmab.update.solve_outcomes` uses
+    (:func:`~oacmab.update.logit_moments_into`), so the logit priors are bit for bit the
+    per-run ones (the equality tests of ``tests/test_lockstep.py`` hold it to that)."""
     n_rows = means.shape[0]
-    n_ctx = xs.shape[1]
-    n = means.shape[1] // n_ctx
     degenerate = np.empty(n_rows, dtype=np.bool_)
     for row in range(n_rows):
-        x = xs[row]
-        deg = True
-        for c in range(n_ctx):
-            if x[c] != 0.0:
-                deg = False
-        degenerate[row] = deg
-        for f in range(n):
-            s = 0.0
-            for c in range(n_ctx):
-                s += x[c] * means[row, c * n + f]
-            m0[row, f] = s
-        for f in range(n):
-            for g in range(n):
-                s = 0.0
-                for a in range(n_ctx):
-                    t = 0.0
-                    for c in range(n_ctx):
-                        t += covs[row, a * n + f, c * n + g] * x[c]
-                    s += x[a] * t
-                s0[row, f, g] = s
-        for f in range(n):
-            for g in range(f):
-                v = 0.5 * (s0[row, f, g] + s0[row, g, f])
-                s0[row, f, g] = v
-                s0[row, g, f] = v
+        degenerate[row] = logit_moments_into(
+            means[row : row + 1], covs[row : row + 1], xs[row], m0, s0, row
+        )
     return degenerate
 
 

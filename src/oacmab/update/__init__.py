@@ -1,6 +1,7 @@
 """Belief updates: the Laplace approximation of softmax likelihoods."""
 
 from ..errors import ConvergenceWarning
+from ._moments import logit_moments_into
 from .laplace import (
     LogitPrior,
     LogitSolution,
@@ -20,6 +21,7 @@ __all__ = [
     "LogitSolution",
     "laplace_batch",
     "laplace_update",
+    "logit_moments_into",
     "logit_prior",
     "solve_logits",
     "solve_outcomes",
