@@ -114,9 +114,12 @@ def test_executors_give_identical_results(tmp_path: Path) -> None:
     run_sweep(cfg, tmp_path / "inproc", InProcessExecutor())
     run_sweep(cfg, tmp_path / "local2", LocalExecutor(2))
     run_sweep(cfg, tmp_path / "dask", DaskExecutor(workers=2))
+    # batches of runs simulated in lockstep, shipped to local processes and to a Dask cluster
+    run_sweep(cfg, tmp_path / "local2-batch", LocalExecutor(2), batch_size=2)
+    run_sweep(cfg, tmp_path / "dask-batch", DaskExecutor(workers=2), batch_size=3)
     expected_steps = comparable(load_results(tmp_path / "inproc"))
     expected_reports = load_reports(tmp_path / "inproc")
-    for name in ("local2", "dask"):
+    for name in ("local2", "dask", "local2-batch", "dask-batch"):
         pd.testing.assert_frame_equal(comparable(load_results(tmp_path / name)), expected_steps)
         pd.testing.assert_frame_equal(load_reports(tmp_path / name), expected_reports)
 
