@@ -27,8 +27,10 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 #: Runs per batch at most (memory: about 0.2 MB per run of T = 1000 with two agents).
 MAX_BATCH = 100
 #: ``auto`` ships single runs when the sweep has fewer agent-steps than this: lockstep gains
-#: little there, and single runs keep the finest granularity for kills and write failures.
-AUTO_MIN_AGENT_STEPS = 50_000
+#: little there (a few seconds of work), and single runs keep the finest granularity for kills
+#: and write failures. Above it lockstep pays even at K = 15, F = 12, where a run-by-run
+#: agent-step costs several milliseconds (the site-transitions study: 30 000 agent-steps).
+AUTO_MIN_AGENT_STEPS = 10_000
 
 
 @dataclass(frozen=True)
