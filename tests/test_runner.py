@@ -423,4 +423,18 @@ def test_a_sweep_above_the_memory_limit_is_refused_before_it_starts(tmp_path: Pa
     with pytest.raises(MemoryLimitError, match=r"above the limit of 1\.0 MiB"):
         run_sweep(config(runs=100_000_000), tmp_path / "many", max_memory=2**20)
     assert not (tmp_path / "many" / "manifest.json").exists()
+
+
+def test_the_memory_estimate_counts_the_runs_of_a_batch(tmp_path: Path) -> None:
+    from oacmab.runner import MemoryLimitError, estimate_peak_memory
+
+    cfg = config(runs=40, horizon=500)
+    one, forty = estimate_peak_memory(cfg, 2), estimate_peak_memory(cfg, 2, batch=40)
+    single_run_part = one - estimate_peak_memory(config(runs=40, horizon=1), 2)
+    assert forty > one and forty - one >= 39 * single_run_part / 2
+    assert estimate_peak_memory(cfg, 2, batch=1000) == forty  # a batch holds at most `runs`
+    limit = (one + forty) // 2  # enough for single runs, not for batches of 40
+    with pytest.raises(MemoryLimitError, match="--batch-size"):
+        run_sweep(cfg, tmp_path / "b", LocalExecutor(2), max_memory=limit, batch_size=40)
+    assert not (tmp_path / "b" / "manifest.json").exists()
     assert not (tmp_path / "wide" / "manifest.json").exists()

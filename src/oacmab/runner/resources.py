@@ -5,7 +5,10 @@ with its imports and working memory, every agent's K beliefs at twice ``max_comp
 mixands (PSDA doubles a belief before it is reduced) of two d x d matrices each (d = C F: the
 covariance and its factor), and the per-run tables (horizon x agents steps rows, as many reports
 rows at most) in their pandas and Arrow copies; in the main process the tables of the runs in
-flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily.
+flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily. With
+batches of B runs simulated in lockstep (``oacmab.runner.batch``) a worker holds the beliefs and
+tables of its B runs at once, and a finished batch reaches the main process as B runs' tables:
+both terms are multiplied by B.
 
 Measured (one run of 'aif/psda' and 'ts/psda', K = 5, F = 4, T = 40, in-process; peak RSS
 against the estimate): C = 3: 301 MiB vs 321 MiB; C = 60: 309 MiB vs 498 MiB; C = 200: 396 MiB
@@ -68,14 +71,16 @@ def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
     return beliefs + tables, tables
 
 
-def estimate_peak_memory(config: Any, workers: int) -> int:
-    """Estimated peak resident bytes of a sweep of ``config`` on ``workers`` processes."""
+def estimate_peak_memory(config: Any, workers: int, batch: int = 1) -> int:
+    """Estimated peak resident bytes of a sweep of ``config`` on ``workers`` processes, each
+    task a batch of up to ``batch`` runs of one scenario."""
+    runs = max(1, min(int(batch), int(config.runs)))
     worst_worker = 0
     worst_tables = 0
     for s in range(len(config.scenarios)):
         worker, tables = run_bytes(config.plan(s), int(config.horizon))
-        worst_worker = max(worst_worker, worker)
-        worst_tables = max(worst_tables, tables)
+        worst_worker = max(worst_worker, runs * worker)
+        worst_tables = max(worst_tables, runs * tables)
     in_flight = 2 * workers
     main = PROCESS_BYTES + in_flight * worst_tables
     if workers <= 1:  # in-process: one process does both
@@ -130,14 +135,15 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-def check_memory(config: Any, workers: int, limit: int | None) -> int:
+def check_memory(config: Any, workers: int, limit: int | None, batch: int = 1) -> int:
     """Raise :class:`MemoryLimitError` if the estimate is above ``limit``; return it."""
-    estimate = estimate_peak_memory(config, workers)
+    estimate = estimate_peak_memory(config, workers, batch)
     if limit is not None and estimate > limit:
+        smaller = "smaller batches (--batch-size), " if batch > 1 else ""
         raise MemoryLimitError(
             f"this sweep needs an estimated {format_bytes(estimate)} of memory on {workers} "
             f"worker(s), above the limit of {format_bytes(limit)}; use fewer workers (--workers), "
-            "a smaller n_context / n_labels / max_components, or raise --max-memory"
+            f"{smaller}a smaller n_context / n_labels / max_components, or raise --max-memory"
         )
     return estimate
 

@@ -403,7 +403,9 @@ def run_sweep(
     total = len(config.scenarios) * int(config.runs)
     n_workers = min(workers or default_workers(), total)
     limit = default_memory_limit() if max_memory == "default" else max_memory
-    check_memory(config, n_workers, None if isinstance(limit, str) else limit)
+    # the batch size for all runs bounds the one resolved for the runs still to do
+    planned_batch = resolve_batch_size(batch_size, config, total, n_workers)
+    check_memory(config, n_workers, None if isinstance(limit, str) else limit, planned_batch)
     with _locked(directory):
         _, grown = prepare_directory(directory, config)
         check_writable(directory)
