@@ -35,8 +35,9 @@ from ..errors import UserError
 from ..runner import run_sweep
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from ..storage import load_final_regret, load_reports, load_results, read_manifest
+from ..storage import load_reports, load_results
 from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
+from .finals import sweep_final_regrets
 
 DEFAULT_ROOT_SEED = 2024
 POSTERIOR = "posterior-transitions"
@@ -244,25 +245,7 @@ def final_regrets_table(out: Path) -> pd.DataFrame:
                 )
             )
             continue
-        manifest = read_manifest(d)
-        config = parse_config(manifest["config"], source=str(d / "manifest.json"))
-        groups = [getattr(sc, "seed_group", None) for sc in config.scenarios]
-        seed_index = {
-            config.scenario_name(i): (i if g is None else int(g)) for i, g in enumerate(groups)
-        }
-        fp_rate = {
-            config.scenario_name(i): float(config.fp_rate(i)) for i in range(len(config.scenarios))
-        }
-        fin = load_final_regret(d)
-        frames.append(
-            fin.assign(
-                experiment=name,
-                horizon=int(config.horizon),
-                root_seed=int(config.root_seed),
-                seed_index=fin.scenario.map(seed_index).astype("int64"),
-                fp_rate=fin.scenario.map(fp_rate).astype("float64"),
-            )
-        )
+        frames.append(sweep_final_regrets(d, name))
     cols = [
         "experiment",
         "scenario",

@@ -241,28 +241,9 @@ def load(directory: Path, name: str) -> dict[str, Any]:
 
 def final_regrets(directory: Path, name: str) -> pd.DataFrame:
     """Rows of ``final_regrets.parquet`` for a dynamic experiment (reported sweeps only)."""
-    from ..config import parse_config
-    from ..storage import load_final_regret, read_manifest
+    from .finals import sweep_final_regrets
 
-    frames = []
-    for sub in sweeps(directory, name):
-        d = directory / sub
-        config = parse_config(read_manifest(d)["config"], source=str(d / "manifest.json"))
-        groups, fps = {}, {}
-        for i, sc in enumerate(config.scenarios):
-            group = sc.seed_group  # type: ignore[attr-defined]
-            groups[config.scenario_name(i)] = i if group is None else int(group)
-            fps[config.scenario_name(i)] = float(config.fp_rate(i))
-        fin = load_final_regret(d)
-        frames.append(
-            fin.assign(
-                experiment=name,
-                horizon=int(config.horizon),
-                root_seed=int(config.root_seed),
-                seed_index=fin.scenario.map(groups).astype("int64"),
-                fp_rate=fin.scenario.map(fps).astype("float64"),
-            )
-        )
+    frames = [sweep_final_regrets(directory / sub, name) for sub in sweeps(directory, name)]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
