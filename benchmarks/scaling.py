@@ -1,0 +1,743 @@
+"""Scaling laws on record: one AIF decision against K, F, M, C, and sweep throughput vs workers.
+
+    python benchmarks/scaling.py                 # the whole benchmark (about 5-10 min)
+    python benchmarks/scaling.py --quick         # a 1-2 minute version (fewer points)
+    python benchmarks/scaling.py --only decision # or --only sweep
+
+1. **One decision** (``expected_free_energy`` of every site, the computation behind
+   ``oacmab.policy.ActiveInference``, as timed by ``benchmarks/decision.py``) with one size
+   varied at a time around the base point K=15, C=3, F=12, M=10. The problems are built by
+   ``benchmarks/decision.py``'s ``build_problem`` (imported, sizes set for the call): beliefs of
+   exactly M mixands from PSDA updates and Runnalls reductions. Building is slow at large d = C F
+   (Runnalls in d = 240 at C = 20), so ``--sites`` distinct sites (default 5) are built per
+   (C, F, M) and repeated to K sites: every site is still solved in full (the kernel does
+   K * M * F Laplace solves whatever the beliefs), so the work is that of K sites. Time: the
+   median CPU time of this thread over repetitions (one thread: ``*_NUM_THREADS=1`` and
+   threadpoolctl). Memory: the ``tracemalloc`` peak during one call above what was allocated
+   before it; tracemalloc sees Python objects, numpy arrays and the compiled kernel's arrays
+   (numba allocates through CPython's raw allocator), not the interpreter's stack or the
+   shared libraries. The slopes are fitted by least squares in log-log, over the whole range
+   and over the points at or above the base value (the asymptotic regime).
+2. **Sweep throughput** (agent-steps per second of wall time) against workers, through
+   ``oacmab.runner.run_sweep``: the local process executor (one worker runs in this process),
+   and a real Dask cluster given by address, started here (``dask scheduler`` and one
+   ``dask worker --nworkers 1 --nthreads 1`` process per worker, from this venv) and shut down
+   afterwards. The sweep is the asymptotic study's scenario (K=5, C=3, F=4, aif/psda and
+   ts/psda, FP = 0) in lockstep batches of ``--batch-size`` runs. Parallel efficiency =
+   throughput(n) / (n * throughput(1)) of the same executor. The load average (as ``uptime``
+   prints it) is recorded before and after every point: the machine is shared.
+
+Prints markdown tables; writes a JSON file and the figures ``docs/images/scaling_decision.png``
+and ``docs/images/scaling_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import datetime as _dt  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import socket  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+from collections.abc import Iterator, Sequence  # noqa: E402
+from dataclasses import asdict, dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+_HERE = Path(__file__).resolve().parent
+if str(_HERE) not in sys.path:  # imported by the tests: decision.py lives beside this file
+    sys.path.insert(0, str(_HERE))
+
+import decision  # noqa: E402  (benchmarks/decision.py: the problem construction)
+from oacmab import expected_free_energy  # noqa: E402
+
+REPO = _HERE.parent
+IMAGES = REPO / "docs" / "images"
+BASE = {"K": 15, "C": 3, "F": 12, "M": 10}
+AXES: dict[str, list[int]] = {
+    "K": [5, 10, 15, 25, 50, 100, 200],
+    "F": [2, 3, 4, 6, 8, 12, 16, 24, 32],
+    "M": [1, 2, 5, 10, 20, 40],
+    "C": [1, 2, 3, 5, 10, 20],
+}
+QUICK_AXES: dict[str, list[int]] = {
+    "K": [5, 15, 50, 200],
+    "F": [2, 4, 12, 24],
+    "M": [1, 5, 10, 40],
+    "C": [1, 3, 10],
+}
+#: Expected log-log slopes of the decision's time and peak memory (docs/scaling.md, 'Expected').
+#: C: the time is flat at small C and tends to slope 2 (the logit moments, C^2 F^2 per mixand);
+#: both references are drawn.
+Slopes = dict[str, tuple[float, ...]]
+EXPECTED_TIME: Slopes = {"K": (1.0,), "F": (4.0,), "M": (1.0,), "C": (0.0, 2.0)}
+EXPECTED_MEMORY: Slopes = {"K": (1.0,), "F": (2.0,), "M": (1.0,), "C": (0.0,)}
+SWEEP_AGENTS = ("aif/psda", "ts/psda")
+
+
+# ----------------------------------------------------------------------------- pure helpers
+def fit_slope(x: Sequence[float], y: Sequence[float]) -> tuple[float, float]:
+    """Least-squares line through (log x, log y): ``(slope, intercept)``, so y ~ e^b x^slope.
+
+    Needs at least two points with distinct positive x and positive y.
+    """
+    xa, ya = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if xa.shape != ya.shape or xa.ndim != 1:
+        raise ValueError(f"x and y must be 1-d of equal length, got {xa.shape} and {ya.shape}")
+    ok = np.isfinite(xa) & np.isfinite(ya) & (xa > 0) & (ya > 0)
+    if xa.size < 2 or not np.all(ok):
+        raise ValueError("fit_slope needs >= 2 points with positive, finite x and y")
+    lx, ly = np.log(xa), np.log(ya)
+    if np.ptp(lx) == 0.0:
+        raise ValueError("fit_slope needs at least two distinct x values")
+    slope, intercept = np.polyfit(lx, ly, 1)
+    return float(slope), float(intercept)
+
+
+def efficiency(throughputs: dict[int, float]) -> dict[int, float]:
+    """Parallel efficiency throughput(n) / (n * throughput(1)), for every n measured."""
+    if 1 not in throughputs:
+        raise ValueError("efficiency needs the throughput at 1 worker")
+    one = throughputs[1]
+    return {n: tp / (n * one) for n, tp in throughputs.items()}
+
+
+def load_average() -> float:
+    """The 1-minute load average, as ``uptime`` prints it."""
+    return os.getloadavg()[0]
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+# ----------------------------------------------------------------------------- decisions
+@dataclass
+class DecisionPoint:
+    axis: str
+    value: int
+    K: int
+    C: int
+    F: int
+    M: int
+    solves: int
+    repeats: int
+    cpu_ms_median: float
+    cpu_ms_min: float
+    wall_ms_median: float
+    peak_bytes: int
+    load_before: float
+    load_after: float
+
+
+@contextlib.contextmanager
+def _decision_sizes(k: int, c: int, f: int, m: int) -> Iterator[None]:
+    """Set benchmarks/decision.py's problem sizes for one ``build_problem`` call."""
+    saved = (decision.K, decision.C, decision.F, decision.M)
+    decision.K, decision.C, decision.F, decision.M = k, c, f, m
+    try:
+        yield
+    finally:
+        decision.K, decision.C, decision.F, decision.M = saved
+
+
+_BUILT: dict[tuple[int, int, int, int, int], tuple[list[Any], np.ndarray, np.ndarray]] = {}
+
+
+def build_sites(
+    n_sites: int, c: int, f: int, m: int, seed: int
+) -> tuple[list[Any], np.ndarray, np.ndarray]:
+    """``n_sites`` beliefs of exactly ``m`` mixands (d = c f), contexts, preference; built by
+    ``decision.build_problem`` and kept for the rest of the process."""
+    key = (n_sites, c, f, m, seed)
+    if key not in _BUILT:
+        with _decision_sizes(n_sites, c, f, m):
+            _BUILT[key] = decision.build_problem(seed)
+    return _BUILT[key]
+
+
+def problem(
+    k: int, c: int, f: int, m: int, seed: int = 0, sites: int = 5
+) -> tuple[list[Any], np.ndarray, np.ndarray]:
+    """A decision problem of ``k`` sites: ``min(k, sites)`` distinct ones, repeated in turn."""
+    if min(k, c, m, sites) < 1 or f < 2:
+        raise ValueError(f"need K, C, M, sites >= 1 and F >= 2, got {k}, {c}, {f}, {m}, {sites}")
+    n = min(k, sites)
+    beliefs, xs, pref = build_sites(n, c, f, m, seed)
+    order = [i % n for i in range(k)]
+    return [beliefs[i] for i in order], xs[order], pref
+
+
+def measure_decision(
+    beliefs: list[Any], xs: np.ndarray, pref: np.ndarray, budget_s: float, max_repeats: int = 50
+) -> tuple[list[float], list[float], int]:
+    """Thread CPU seconds and wall seconds of repeated decisions (after one warm-up), and the
+    tracemalloc peak bytes of one more. Repetitions: about ``budget_s`` of CPU time, 5 at least
+    and ``max_repeats`` at most."""
+    tic = time.thread_time()
+    expected_free_energy(beliefs, xs, pref)  # warm-up: compiled code, caches
+    first = max(time.thread_time() - tic, 1e-6)
+    repeats = max(5, min(max_repeats, math.ceil(budget_s / first)))
+    cpus, walls = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.thread_time()
+        expected_free_energy(beliefs, xs, pref)
+        cpus.append(time.thread_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        expected_free_energy(beliefs, xs, pref)
+        peak = tracemalloc.get_traced_memory()[1] - before
+    finally:
+        tracemalloc.stop()
+    return cpus, walls, int(peak)
+
+
+def decision_point(axis: str, value: int, sizes: dict[str, int], budget_s: float, sites: int):
+    k, c, f, m = sizes["K"], sizes["C"], sizes["F"], sizes["M"]
+    beliefs, xs, pref = problem(k, c, f, m, sites=sites)
+    load = load_average()
+    cpus, walls, peak = measure_decision(beliefs, xs, pref, budget_s)
+    return DecisionPoint(
+        axis=axis,
+        value=value,
+        K=k,
+        C=c,
+        F=f,
+        M=m,
+        solves=k * m * f,
+        repeats=len(cpus),
+        cpu_ms_median=1e3 * statistics.median(cpus),
+        cpu_ms_min=1e3 * min(cpus),
+        wall_ms_median=1e3 * statistics.median(walls),
+        peak_bytes=peak,
+        load_before=load,
+        load_after=load_average(),
+    )
+
+
+def decision_slopes(points: list[DecisionPoint]) -> dict[str, dict[str, float]]:
+    """Fitted log-log slopes per axis: time and memory, whole range and at/above the base."""
+    out: dict[str, dict[str, float]] = {}
+    for axis in ("K", "F", "M", "C"):
+        pts = sorted((p for p in points if p.axis == axis), key=lambda p: p.value)
+        if len(pts) < 2:
+            continue
+        upper = [p for p in pts if p.value >= BASE[axis]]
+        x = [p.value for p in pts]
+        row = {
+            "time_all": fit_slope(x, [p.cpu_ms_median for p in pts])[0],
+            "memory_all": fit_slope(x, [p.peak_bytes for p in pts])[0],
+        }
+        if len(upper) >= 2:
+            xu = [p.value for p in upper]
+            row["time_upper"] = fit_slope(xu, [p.cpu_ms_median for p in upper])[0]
+            row["memory_upper"] = fit_slope(xu, [p.peak_bytes for p in upper])[0]
+        out[axis] = row
+    return out
+
+
+def run_decisions(axes: dict[str, list[int]], budget_s: float, sites: int) -> list[DecisionPoint]:
+    points = []
+    limiter, note = decision.thread_limiter()
+    print(f"decision timings on one thread ({note})", file=sys.stderr)
+    with limiter:
+        for axis, values in axes.items():
+            for value in values:
+                sizes = {**BASE, axis: value}
+                tic = time.perf_counter()
+                point = decision_point(axis, value, sizes, budget_s, sites)
+                print(
+                    f"  {axis}={value}: {point.cpu_ms_median:.2f} ms CPU, "
+                    f"{point.peak_bytes / 1e6:.2f} MB ({time.perf_counter() - tic:.0f} s with "
+                    "the build)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                points.append(point)
+    return points
+
+
+# ----------------------------------------------------------------------------- sweeps
+@dataclass
+class SweepPoint:
+    executor: str
+    workers: int
+    runs: int
+    horizon: int
+    batch_size: int
+    agent_steps: int
+    wall_s: float
+    steps_per_s: float
+    load_before: float
+    load_after: float
+    efficiency: float = field(default=float("nan"))
+
+
+def sweep_config(runs: int, horizon: int, seed: int = 20250) -> Any:
+    """The asymptotic study's sweep (K=5, C=3, F=4, aif/psda and ts/psda, FP = 0)."""
+    from oacmab.config import parse_config
+    from oacmab.reproduce.experiments import sweep_config as experiment_config
+
+    return parse_config(experiment_config("asymptotic", runs, horizon, seed))
+
+
+def timed_sweep(executor: Any, runs: int, horizon: int, batch_size: int) -> float:
+    """Wall seconds of ``run_sweep`` into a fresh directory (executor start and stop included)."""
+    from oacmab.runner import run_sweep
+
+    config = sweep_config(runs, horizon)
+    with tempfile.TemporaryDirectory(prefix="oacmab-scaling-") as tmp:
+        tic = time.perf_counter()
+        report = run_sweep(
+            config, Path(tmp) / "out", executor, progress=False, batch_size=batch_size
+        )
+        seconds = time.perf_counter() - tic
+    if report.completed != runs:
+        raise RuntimeError(f"sweep completed {report.completed} of {runs} runs")
+    return seconds
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+class DaskCluster:
+    """A scheduler and ``dask worker`` processes started from this venv's ``dask`` command."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.dask = Path(sys.executable).parent / "dask"
+        if not self.dask.exists():
+            raise FileNotFoundError(f"{self.dask}: no dask command in this environment")
+        self.port = _free_port()
+        self.address = f"tcp://127.0.0.1:{self.port}"
+        self.log_dir = log_dir
+        self.scheduler: subprocess.Popen[bytes] | None = None
+        self.workers: list[subprocess.Popen[bytes]] = []
+        self._logs: list[Any] = []
+
+    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
+        log = open(self.log_dir / f"{name}.log", "wb")  # closed in stop()
+        self._logs.append(log)
+        return subprocess.Popen(
+            [str(self.dask), *args], stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ)
+        )
+
+    def start(self) -> None:
+        self.scheduler = self._spawn(
+            "scheduler",
+            ["scheduler", "--host", "127.0.0.1", "--port", str(self.port), "--no-dashboard"],
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.scheduler.poll() is not None:
+                raise RuntimeError(f"dask scheduler exited; see {self.log_dir / 'scheduler.log'}")
+            with (
+                contextlib.suppress(OSError),
+                socket.create_connection(("127.0.0.1", self.port), timeout=1),
+            ):
+                return
+            time.sleep(0.2)
+        raise RuntimeError(f"dask scheduler not listening on {self.address} after 60 s")
+
+    def add_worker(self) -> None:
+        """One more worker process (1 thread); returns once the scheduler sees it, warmed up
+        (``oacmab.sim.lockstep`` imported, the compiled kernels loaded from numba's cache)."""
+        from distributed import Client
+
+        n = len(self.workers) + 1
+        self.workers.append(
+            self._spawn(
+                f"worker{n}",
+                [
+                    "worker",
+                    self.address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--name",
+                    f"scaling-{n}",
+                ],
+            )
+        )
+        with Client(self.address, timeout=30) as client:
+            client.wait_for_workers(n, timeout=120)
+            client.run(_warm_worker)
+
+    def stop(self) -> None:
+        """Terminate the workers (their nannies close them), then the scheduler; kill what
+        does not exit within 30 s."""
+        for group in (self.workers, [self.scheduler] if self.scheduler else []):
+            for proc in group:
+                if proc.poll() is None:
+                    proc.terminate()
+            for proc in group:
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(timeout=10)
+        for log in self._logs:
+            log.close()
+        self.workers, self.scheduler, self._logs = [], None, []
+
+    def __enter__(self) -> DaskCluster:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _warm_worker() -> bool:
+    """Run on a Dask worker: import the lockstep simulator (pickled by reference when the
+    benchmark is a module; by value, as cloudpickle does for ``__main__``, otherwise)."""
+    import importlib
+
+    importlib.import_module("oacmab.sim.lockstep")
+    importlib.import_module("oacmab.runner.batch")
+    return True
+
+
+def sweep_point(
+    name: str, executor: Any, workers: int, runs: int, horizon: int, batch_size: int
+) -> SweepPoint:
+    load = load_average()
+    wall = timed_sweep(executor, runs, horizon, batch_size)
+    steps = runs * horizon * len(SWEEP_AGENTS)
+    point = SweepPoint(
+        executor=name,
+        workers=workers,
+        runs=runs,
+        horizon=horizon,
+        batch_size=batch_size,
+        agent_steps=steps,
+        wall_s=wall,
+        steps_per_s=steps / wall,
+        load_before=load,
+        load_after=load_average(),
+    )
+    print(
+        f"  {name} x{workers}: {wall:.1f} s, {point.steps_per_s:,.0f} agent-steps/s "
+        f"(load {point.load_before:.2f} -> {point.load_after:.2f})",
+        file=sys.stderr,
+        flush=True,
+    )
+    return point
+
+
+def run_sweeps(
+    workers: Sequence[int], runs: int, horizon: int, batch_size: int, dask: bool = True
+) -> tuple[list[SweepPoint], dict[str, Any]]:
+    """Local and Dask points, interleaved by worker count (a load change hits both alike)."""
+    from oacmab.runner import make_executor
+
+    extra: dict[str, Any] = {}
+    # a sweep's fixed cost: a one-step sweep per executor (after one that fills the caches)
+    timed_sweep(make_executor("local", workers=2), 2, 1, 1)
+    extra["local_startup_s"] = {
+        n: timed_sweep(make_executor("local", workers=n), n, 1, 1) for n in workers
+    }
+    points: list[SweepPoint] = []
+    with contextlib.ExitStack() as stack:
+        cluster = None
+        if dask:
+            log_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oacmab-dask-")))
+            cluster = stack.enter_context(DaskCluster(log_dir))
+            extra["dask_address"] = cluster.address
+        for n in sorted(workers):
+            points.append(
+                sweep_point(
+                    "local", make_executor("local", workers=n), n, runs, horizon, batch_size
+                )
+            )
+            if cluster is not None:
+                while len(cluster.workers) < n:
+                    cluster.add_worker()
+                executor = make_executor("dask", scheduler=cluster.address)
+                points.append(sweep_point("dask", executor, n, runs, horizon, batch_size))
+    for name in ("local", "dask"):
+        mine = [p for p in points if p.executor == name]
+        if any(p.workers == 1 for p in mine):
+            eff = efficiency({p.workers: p.steps_per_s for p in mine})
+            for p in mine:
+                p.efficiency = eff[p.workers]
+    return points, extra
+
+
+# ----------------------------------------------------------------------------- output
+def decision_tables(points: list[DecisionPoint], slopes: dict[str, dict[str, float]]) -> str:
+    lines = [
+        "| varied | K | C | F | M | Laplace solves | reps | median CPU [ms] | min CPU [ms] "
+        "| µs per solve | peak memory [MB] |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for p in points:
+        lines.append(
+            f"| {p.axis}={p.value} | {p.K} | {p.C} | {p.F} | {p.M} | {p.solves} | {p.repeats} | "
+            f"{p.cpu_ms_median:.3f} | {p.cpu_ms_min:.3f} | "
+            f"{1e3 * p.cpu_ms_median / p.solves:.2f} | {p.peak_bytes / 1e6:.3f} |"
+        )
+    lines += [
+        "",
+        "| axis | range | time slope expected | fitted (all) | fitted (≥ base) "
+        "| memory slope expected | fitted (all) | fitted (≥ base) |",
+        "|---|---|---|---:|---:|---|---:|---:|",
+    ]
+    for axis, row in slopes.items():
+        values = sorted(p.value for p in points if p.axis == axis)
+        lines.append(
+            f"| {axis} | {values[0]}..{values[-1]} | "
+            f"{' → '.join(f'{s:g}' for s in EXPECTED_TIME[axis])} | {row['time_all']:.2f} | "
+            f"{row.get('time_upper', float('nan')):.2f} | "
+            f"{' → '.join(f'{s:g}' for s in EXPECTED_MEMORY[axis])} | "
+            f"{row['memory_all']:.2f} | {row.get('memory_upper', float('nan')):.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def sweep_table(points: list[SweepPoint]) -> str:
+    lines = [
+        "| executor | workers | wall [s] | agent-steps/s | efficiency | load before → after |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for p in sorted(points, key=lambda p: (p.executor != "local", p.workers)):
+        lines.append(
+            f"| {p.executor} | {p.workers} | {p.wall_s:.1f} | {p.steps_per_s:,.0f} | "
+            f"{p.efficiency:.2f} | {p.load_before:.2f} → {p.load_after:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def _save(fig: Any, path: Path) -> None:
+    from oacmab.plots.figures import DPI
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight", dpi=DPI)
+
+
+def _reference(ax: Any, x: np.ndarray, slope: float, x0: float, y0: float, style: str) -> None:
+    ax.plot(x, y0 * (x / x0) ** slope, style, color="0.45", lw=0.9, label=f"slope {slope:g}")
+
+
+def plot_decisions(
+    points: list[DecisionPoint], slopes: dict[str, dict[str, float]], path: Path
+) -> None:
+    """2 x 4 panels: decision time (top) and peak memory (bottom) against K, F, M, C."""
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import NullFormatter
+
+    from oacmab.plots.figures import STYLE
+
+    names = {"K": "sites K", "F": "labels F", "M": "mixands per site M", "C": "context C"}
+    with mpl.rc_context(STYLE):
+        fig = Figure(figsize=(10, 4.8), layout="constrained")
+        FigureCanvasAgg(fig)  # the Agg canvas for this figure only: no pyplot, no backend switch
+        axes = fig.subplots(2, 4)
+        for j, axis in enumerate(("K", "F", "M", "C")):
+            pts = sorted((p for p in points if p.axis == axis), key=lambda p: p.value)
+            if not pts:
+                continue
+            x = np.array([p.value for p in pts], dtype=float)
+            rows: tuple[tuple[str, np.ndarray, dict[str, tuple[float, ...]], str], ...] = (
+                ("time", np.array([p.cpu_ms_median for p in pts]), EXPECTED_TIME, "CPU ms"),
+                ("memory", np.array([p.peak_bytes / 1e6 for p in pts]), EXPECTED_MEMORY, "MB"),
+            )
+            for i, (what, y, expected, unit) in enumerate(rows):
+                ax = axes[i, j]
+                fitted = slopes.get(axis, {}).get(f"{what}_upper", float("nan"))
+                ax.loglog(
+                    x,
+                    y,
+                    "o-",
+                    color="tab:orange",
+                    ms=3.5,
+                    label=f"measured (fit ≥ base: {fitted:.2f})",
+                )
+                refs = expected[axis]
+                for n, slope in enumerate(refs):
+                    # anchored at the last point, or the first for the flat (small C) reference
+                    at = 0 if (len(refs) > 1 and n == 0) else -1
+                    _reference(ax, x, slope, x[at], y[at], "--" if n == len(refs) - 1 else ":")
+                ax.axvline(BASE[axis], color="0.8", lw=0.8, zorder=0)
+                ax.set_ylim(y.min() / 2.5, y.max() * 2.5)
+                ax.set_xticks(x, labels=[f"{v:g}" for v in x])
+                ax.xaxis.set_minor_formatter(NullFormatter())
+                ax.yaxis.set_minor_formatter(NullFormatter())
+                ax.set_xlabel(names[axis])
+                if j == 0:
+                    ax.set_ylabel(f"decision {what} [{unit}]")
+                ax.legend(loc="upper left")
+        fig.suptitle(
+            "One AIF decision (EFE of every site), one thread; base K=15, C=3, F=12, M=10 "
+            "(grey line); top: median CPU time, bottom: tracemalloc peak"
+        )
+        _save(fig, path)
+
+
+def plot_sweeps(points: list[SweepPoint], path: Path) -> None:
+    """Throughput and parallel efficiency against workers, local vs Dask."""
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from oacmab.plots.figures import STYLE
+
+    colors = {"local": "tab:blue", "dask": "tab:orange"}
+    with mpl.rc_context(STYLE):
+        fig = Figure(figsize=(8, 3.2), layout="constrained")
+        FigureCanvasAgg(fig)
+        ax_tp, ax_eff = fig.subplots(1, 2)
+        for name in ("local", "dask"):
+            mine = sorted((p for p in points if p.executor == name), key=lambda p: p.workers)
+            if not mine:
+                continue
+            n = np.array([p.workers for p in mine])
+            tp = np.array([p.steps_per_s for p in mine])
+            ax_tp.plot(n, tp, "o-", color=colors[name], label=name)
+            if mine[0].workers == 1:
+                ax_tp.plot(
+                    n, n * tp[0], ":", color=colors[name], lw=0.9, label=f"{name}: n x 1 worker"
+                )
+                ax_eff.plot(n, [p.efficiency for p in mine], "o-", color=colors[name], label=name)
+            for p in mine:
+                ax_tp.annotate(
+                    f"{p.load_before:.1f}",
+                    (p.workers, p.steps_per_s),
+                    fontsize=5,
+                    xytext=(3, -7),
+                    textcoords="offset points",
+                    color=colors[name],
+                )
+        cores = os.cpu_count() or 1
+        for ax in (ax_tp, ax_eff):
+            ax.axvline(cores, color="0.6", lw=0.8, ls="--", zorder=0)
+            ax.set_xlabel("workers")
+            ax.set_xticks(sorted({p.workers for p in points}))
+        ax_tp.set_ylabel("agent-steps per second (wall)")
+        ax_tp.set_ylim(bottom=0)
+        ax_eff.set_ylabel("parallel efficiency tp(n) / (n tp(1))")
+        ax_eff.set_ylim(0, 1.15)
+        ax_eff.axhline(1.0, color="0.6", lw=0.8)
+        ax_eff.plot([], [], " ", label=f"dashed: {cores} cores")
+        ax_tp.legend(loc="upper left")
+        ax_eff.legend(loc="lower left")
+        p0 = points[0]
+        fig.suptitle(
+            f"Sweep throughput: K=5, C=3, F=4, {p0.runs} runs x T={p0.horizon} x 2 agents, "
+            f"lockstep batches of {p0.batch_size} (numbers: load average before)"
+        )
+        _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer points, short sweeps")
+    parser.add_argument("--only", choices=("decision", "sweep"), default=None)
+    parser.add_argument("--sites", type=int, default=None, help="distinct sites built (5)")
+    parser.add_argument("--budget", type=float, default=None, help="CPU s per decision point")
+    parser.add_argument("--workers", default=None, help="worker counts, e.g. 1,2,3,4")
+    parser.add_argument("--runs", type=int, default=None, help="runs of each sweep point (240)")
+    parser.add_argument("--horizon", type=int, default=None, help="T of each sweep (1500)")
+    parser.add_argument("--batch-size", type=int, default=None, help="runs per batch (20)")
+    parser.add_argument("--no-dask", action="store_true", help="local executor only")
+    parser.add_argument("--json", type=Path, default=IMAGES / "scaling_results.json")
+    parser.add_argument("--images", type=Path, default=IMAGES, help="where the figures go")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    sites = args.sites or (3 if quick else 5)
+    budget = args.budget or (0.3 if quick else 1.0)
+    workers = [int(w) for w in (args.workers or ("1,2,3" if quick else "1,2,3,4")).split(",")]
+    runs = args.runs or (120 if quick else 240)
+    horizon = args.horizon or (200 if quick else 1500)
+    batch = args.batch_size or 20
+    if sites < 1 or budget <= 0 or runs < 1 or horizon < 1 or batch < 1 or min(workers) < 1:
+        parser.error("--sites, --budget, --runs, --horizon, --batch-size, --workers must be > 0")
+
+    started = _dt.datetime.now(_dt.UTC)
+    result: dict[str, Any] = {
+        "date": started.isoformat(timespec="seconds"),
+        "machine": f"{os.cpu_count()} x {cpu_model()}",
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "load_start": list(os.getloadavg()),
+        "quick": quick,
+    }
+    out: list[str] = [
+        f"# Scaling ({started:%Y-%m-%d %H:%M} UTC, {result['machine']}, "
+        f"load average {result['load_start'][0]:.2f} at the start)\n"
+    ]
+    if args.only in (None, "decision"):
+        points = run_decisions(QUICK_AXES if quick else AXES, budget, sites)
+        slopes = decision_slopes(points)
+        result["decision"] = {
+            "base": BASE,
+            "sites_built": sites,
+            "points": [asdict(p) for p in points],
+            "slopes": slopes,
+            "expected_time": EXPECTED_TIME,
+            "expected_memory": EXPECTED_MEMORY,
+        }
+        plot_decisions(points, slopes, args.images / "scaling_decision.png")
+        out += [
+            f"## One decision (one thread; {sites} distinct sites repeated to K)\n",
+            decision_tables(points, slopes),
+            "",
+        ]
+    if args.only in (None, "sweep"):
+        spoints, extra = run_sweeps(workers, runs, horizon, batch, dask=not args.no_dask)
+        result["sweep"] = {"points": [asdict(p) for p in spoints], **extra}
+        plot_sweeps(spoints, args.images / "scaling_sweep.png")
+        startup = ", ".join(f"{n}: {s:.1f} s" for n, s in extra["local_startup_s"].items())
+        out += [
+            f"## Sweep throughput ({runs} runs x T={horizon} x {len(SWEEP_AGENTS)} agents, "
+            f"batches of {batch})\n",
+            sweep_table(spoints),
+            "",
+            f"Fixed cost of a local sweep (a 1-step sweep, by workers): {startup}.",
+            "",
+        ]
+    result["load_end"] = list(os.getloadavg())
+    result["seconds"] = (_dt.datetime.now(_dt.UTC) - started).total_seconds()
+    out.append(
+        f"Load average at the end {result['load_end'][0]:.2f}; "
+        f"the benchmark took {result['seconds']:.0f} s."
+    )
+    print("\n".join(out))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
