@@ -41,6 +41,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import datetime as _dt  # noqa: E402
+import functools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
 import platform  # noqa: E402
@@ -51,7 +52,7 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
-from collections.abc import Iterator, Sequence  # noqa: E402
+from collections.abc import Callable, Iterator, Sequence  # noqa: E402
 from dataclasses import asdict, dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -291,9 +292,12 @@ class SweepPoint:
     agent_steps: int
     wall_s: float
     steps_per_s: float
+    fixed_s: float
+    steps_per_s_net: float
     load_before: float
     load_after: float
     efficiency: float = field(default=float("nan"))
+    efficiency_net: float = field(default=float("nan"))
 
 
 def sweep_config(runs: int, horizon: int, seed: int = 20250) -> Any:
@@ -426,10 +430,14 @@ def _warm_worker() -> bool:
 
 
 def sweep_point(
-    name: str, executor: Any, workers: int, runs: int, horizon: int, batch_size: int
+    name: str, make: Callable[[], Any], workers: int, runs: int, horizon: int, batch_size: int
 ) -> SweepPoint:
+    """One point: a one-step sweep of ``workers`` runs (the fixed cost: executor start-up,
+    connection, imports, the first task's round trip), then the timed sweep; ``make()`` gives a
+    fresh executor for each."""
     load = load_average()
-    wall = timed_sweep(executor, runs, horizon, batch_size)
+    fixed = timed_sweep(make(), workers, 1, 1)
+    wall = timed_sweep(make(), runs, horizon, batch_size)
     steps = runs * horizon * len(SWEEP_AGENTS)
     point = SweepPoint(
         executor=name,
@@ -440,12 +448,14 @@ def sweep_point(
         agent_steps=steps,
         wall_s=wall,
         steps_per_s=steps / wall,
+        fixed_s=fixed,
+        steps_per_s_net=steps / (wall - fixed) if wall > fixed else float("nan"),
         load_before=load,
         load_after=load_average(),
     )
     print(
-        f"  {name} x{workers}: {wall:.1f} s, {point.steps_per_s:,.0f} agent-steps/s "
-        f"(load {point.load_before:.2f} -> {point.load_after:.2f})",
+        f"  {name} x{workers}: {wall:.1f} s, {point.steps_per_s:,.0f} agent-steps/s, fixed cost "
+        f"{fixed:.1f} s (load {point.load_before:.2f} -> {point.load_after:.2f})",
         file=sys.stderr,
         flush=True,
     )
@@ -459,11 +469,7 @@ def run_sweeps(
     from oacmab.runner import make_executor
 
     extra: dict[str, Any] = {}
-    # a sweep's fixed cost: a one-step sweep per executor (after one that fills the caches)
-    timed_sweep(make_executor("local", workers=2), 2, 1, 1)
-    extra["local_startup_s"] = {
-        n: timed_sweep(make_executor("local", workers=n), n, 1, 1) for n in workers
-    }
+    timed_sweep(make_executor("local", workers=2), 2, 2, 1)  # fills numba's cache, imports
     points: list[SweepPoint] = []
     with contextlib.ExitStack() as stack:
         cluster = None
@@ -472,22 +478,21 @@ def run_sweeps(
             cluster = stack.enter_context(DaskCluster(log_dir))
             extra["dask_address"] = cluster.address
         for n in sorted(workers):
-            points.append(
-                sweep_point(
-                    "local", make_executor("local", workers=n), n, runs, horizon, batch_size
-                )
-            )
+            local = functools.partial(make_executor, "local", workers=n)
+            points.append(sweep_point("local", local, n, runs, horizon, batch_size))
             if cluster is not None:
                 while len(cluster.workers) < n:
                     cluster.add_worker()
-                executor = make_executor("dask", scheduler=cluster.address)
-                points.append(sweep_point("dask", executor, n, runs, horizon, batch_size))
+                remote = functools.partial(make_executor, "dask", scheduler=cluster.address)
+                points.append(sweep_point("dask", remote, n, runs, horizon, batch_size))
     for name in ("local", "dask"):
         mine = [p for p in points if p.executor == name]
         if any(p.workers == 1 for p in mine):
             eff = efficiency({p.workers: p.steps_per_s for p in mine})
+            eff_net = efficiency({p.workers: p.steps_per_s_net for p in mine})
             for p in mine:
                 p.efficiency = eff[p.workers]
+                p.efficiency_net = eff_net[p.workers]
     return points, extra
 
 
@@ -524,13 +529,15 @@ def decision_tables(points: list[DecisionPoint], slopes: dict[str, dict[str, flo
 
 def sweep_table(points: list[SweepPoint]) -> str:
     lines = [
-        "| executor | workers | wall [s] | agent-steps/s | efficiency | load before → after |",
-        "|---|---:|---:|---:|---:|---|",
+        "| executor | workers | wall [s] | agent-steps/s | efficiency | fixed cost [s] "
+        "| agent-steps/s net of it | efficiency net | load before → after |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for p in sorted(points, key=lambda p: (p.executor != "local", p.workers)):
         lines.append(
             f"| {p.executor} | {p.workers} | {p.wall_s:.1f} | {p.steps_per_s:,.0f} | "
-            f"{p.efficiency:.2f} | {p.load_before:.2f} → {p.load_after:.2f} |"
+            f"{p.efficiency:.2f} | {p.fixed_s:.1f} | {p.steps_per_s_net:,.0f} | "
+            f"{p.efficiency_net:.2f} | {p.load_before:.2f} → {p.load_after:.2f} |"
         )
     return "\n".join(lines)
 
@@ -622,12 +629,17 @@ def plot_sweeps(points: list[SweepPoint], path: Path) -> None:
                 continue
             n = np.array([p.workers for p in mine])
             tp = np.array([p.steps_per_s for p in mine])
-            ax_tp.plot(n, tp, "o-", color=colors[name], label=name)
+            net = np.array([p.steps_per_s_net for p in mine])
+            c = colors[name]
+            ax_tp.plot(n, tp, "o-", color=c, label=f"{name} (end to end)")
+            ax_tp.plot(n, net, "s--", color=c, mfc="none", ms=4, lw=0.9, label=f"{name}, net")
             if mine[0].workers == 1:
-                ax_tp.plot(
-                    n, n * tp[0], ":", color=colors[name], lw=0.9, label=f"{name}: n x 1 worker"
-                )
-                ax_eff.plot(n, [p.efficiency for p in mine], "o-", color=colors[name], label=name)
+                ax_tp.plot(n, n * tp[0], ":", color=c, lw=0.8, label=f"{name}: n x 1 worker")
+                ax_eff.plot(n, [p.efficiency for p in mine], "o-", color=c, label=name)
+                ax_eff.plot(
+                    n, [p.efficiency_net for p in mine], "s--", color=c, mfc="none", ms=4,
+                    lw=0.9, label=f"{name}, net of the fixed cost",
+                )  # fmt: skip
             for p in mine:
                 ax_tp.annotate(
                     f"{p.load_before:.1f}",
@@ -647,7 +659,7 @@ def plot_sweeps(points: list[SweepPoint], path: Path) -> None:
         ax_eff.set_ylabel("parallel efficiency tp(n) / (n tp(1))")
         ax_eff.set_ylim(0, 1.15)
         ax_eff.axhline(1.0, color="0.6", lw=0.8)
-        ax_eff.plot([], [], " ", label=f"dashed: {cores} cores")
+        ax_eff.plot([], [], " ", label=f"vertical line: {cores} cores")
         ax_tp.legend(loc="upper left")
         ax_eff.legend(loc="lower left")
         p0 = points[0]
@@ -667,7 +679,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget", type=float, default=None, help="CPU s per decision point")
     parser.add_argument("--workers", default=None, help="worker counts, e.g. 1,2,3,4")
     parser.add_argument("--runs", type=int, default=None, help="runs of each sweep point (240)")
-    parser.add_argument("--horizon", type=int, default=None, help="T of each sweep (1500)")
+    parser.add_argument("--horizon", type=int, default=None, help="T of each sweep (500)")
     parser.add_argument("--batch-size", type=int, default=None, help="runs per batch (20)")
     parser.add_argument("--no-dask", action="store_true", help="local executor only")
     parser.add_argument("--json", type=Path, default=IMAGES / "scaling_results.json")
@@ -676,10 +688,10 @@ def main(argv: list[str] | None = None) -> int:
     quick = args.quick
     sites = args.sites or (3 if quick else 5)
     budget = args.budget or (0.3 if quick else 1.0)
-    workers = [int(w) for w in (args.workers or ("1,2,3" if quick else "1,2,3,4")).split(",")]
-    runs = args.runs or (120 if quick else 240)
-    horizon = args.horizon or (200 if quick else 1500)
-    batch = args.batch_size or 20
+    workers = [int(w) for w in (args.workers or ("1,2" if quick else "1,2,3,4")).split(",")]
+    runs = args.runs or (80 if quick else 240)
+    horizon = args.horizon or (200 if quick else 500)
+    batch = args.batch_size or (10 if quick else 20)
     if sites < 1 or budget <= 0 or runs < 1 or horizon < 1 or batch < 1 or min(workers) < 1:
         parser.error("--sites, --budget, --runs, --horizon, --batch-size, --workers must be > 0")
 
@@ -717,13 +729,15 @@ def main(argv: list[str] | None = None) -> int:
         spoints, extra = run_sweeps(workers, runs, horizon, batch, dask=not args.no_dask)
         result["sweep"] = {"points": [asdict(p) for p in spoints], **extra}
         plot_sweeps(spoints, args.images / "scaling_sweep.png")
-        startup = ", ".join(f"{n}: {s:.1f} s" for n, s in extra["local_startup_s"].items())
         out += [
             f"## Sweep throughput ({runs} runs x T={horizon} x {len(SWEEP_AGENTS)} agents, "
             f"batches of {batch})\n",
             sweep_table(spoints),
             "",
-            f"Fixed cost of a local sweep (a 1-step sweep, by workers): {startup}.",
+            "Fixed cost: the wall time of a one-step sweep of as many runs as workers, measured "
+            "just before each point (executor start-up, imports, connection, a first round "
+            "trip); 'net' subtracts it from the point's wall time. The Dask workers are started "
+            "(and warmed up) outside the timed sweeps; local workers are spawned by each sweep.",
             "",
         ]
     result["load_end"] = list(os.getloadavg())

@@ -93,12 +93,16 @@ def test_one_tiny_decision_point_and_its_outputs(scaling: ModuleType, tmp_path: 
 
 def test_sweep_table_and_figure_from_given_points(scaling: ModuleType, tmp_path: Path) -> None:
     points = [
-        scaling.SweepPoint("local", n, 10, 5, 5, 100, 100 / tp, tp, 1.0, 1.0)
+        scaling.SweepPoint(
+            "local", n, 10, 5, 5, 100, 100 / tp, tp, 1.0, 100 / (100 / tp - 1), 1.0, 1.0
+        )
         for n, tp in ((1, 10.0), (2, 18.0))
     ]
     eff = scaling.efficiency({p.workers: p.steps_per_s for p in points})
+    eff_net = scaling.efficiency({p.workers: p.steps_per_s_net for p in points})
     for p in points:
         p.efficiency = eff[p.workers]
+        p.efficiency_net = eff_net[p.workers]
     table = scaling.sweep_table(points)
     assert "| local | 2 |" in table and "0.90" in table
     scaling.plot_sweeps(points, tmp_path / "sweep.png")
