@@ -1,12 +1,13 @@
 """Gaussian-mixture reduction: Runnalls (2007) and Salmond (1990).
 
 As components (:data:`REDUCERS`: :class:`Runnalls`, :class:`Salmond`) and as functions
-(:func:`runnalls_reduce`, :func:`salmond_reduce`).
+(:func:`runnalls_reduce`, :func:`runnalls_reduce_batch` for many mixtures in one compiled
+call, :func:`salmond_reduce`).
 """
 
 from ._greedy import merge_moments
 from .reducers import REDUCERS, Reducer, Runnalls, Salmond
-from .runnalls import runnalls_cost, runnalls_reduce
+from .runnalls import runnalls_cost, runnalls_reduce, runnalls_reduce_batch
 from .salmond import salmond_cost, salmond_reduce
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "merge_moments",
     "runnalls_cost",
     "runnalls_reduce",
+    "runnalls_reduce_batch",
     "salmond_cost",
     "salmond_reduce",
 ]

@@ -3,7 +3,8 @@
 Both Runnalls' and Salmond's methods repeatedly merge the pair of mixands of least cost by the
 moment-preserving merge. The cost matrix is computed once; after a merge only the merged row
 (and column) is recomputed, so a reduction from M to N mixands costs O(M^2) cost evaluations
-plus O(M (M - N)) more.
+plus O(M (M - N)) more. Salmond's method runs this numpy loop; Runnalls' runs the same
+algorithm compiled (:mod:`._compiled`).
 """
 
 from __future__ import annotations

@@ -1,34 +1,20 @@
-r"""Runnalls' (2007) KL-discrimination-based greedy mixture reduction."""
+r"""Runnalls' (2007) KL-discrimination-based greedy mixture reduction.
+
+The greedy loop runs compiled (:mod:`._compiled`, which states its floating-point rules):
+one mixture at a time (:func:`runnalls_reduce`) or many in one call
+(:func:`runnalls_reduce_batch`), with the same result for each mixture, bit for bit.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from .._validate import FloatArray, IntArray
+from .._validate import FloatArray
 from ..mixture import GaussianMixture, check_mixture
-from ._greedy import check_max_components, greedy_reduce, merge_moments
-
-
-def _logdet(p: FloatArray) -> FloatArray:
-    sign, logdet = np.linalg.slogdet(p)
-    return np.asarray(np.where(sign > 0, logdet, -np.inf))
-
-
-class _RunnallsCost:
-    """Pair costs :math:`B(i,j)` with a cache of the mixands' log-determinants."""
-
-    def __init__(self, covs: FloatArray) -> None:
-        self.logdet = _logdet(covs)
-
-    def __call__(
-        self, w: FloatArray, m: FloatArray, p: FloatArray, i: IntArray, j: IntArray
-    ) -> FloatArray:
-        w_ij, _, p_ij = merge_moments(w[i], m[i], p[i], w[j], m[j], p[j])
-        cost = 0.5 * (w_ij * _logdet(p_ij) - w[i] * self.logdet[i] - w[j] * self.logdet[j])
-        return np.asarray(cost, dtype=np.float64)
-
-    def refresh(self, p: FloatArray, i: int) -> None:
-        self.logdet[i] = _logdet(p[i])
+from ._compiled import runnalls_cost_array, runnalls_reduce_arrays
+from ._greedy import check_max_components
 
 
 def runnalls_cost(mixture: GaussianMixture) -> FloatArray:
@@ -36,28 +22,53 @@ def runnalls_cost(mixture: GaussianMixture) -> FloatArray:
 
     :math:`B(i,j) = \tfrac12[(w_i+w_j)\log|P_{ij}| - w_i\log|P_i| - w_j\log|P_j|]`, an upper
     bound on the KL discrimination lost by merging i and j (:math:`P_{ij}` the merged
-    covariance).
+    covariance). The costs :func:`runnalls_reduce` compares (log-determinants by Cholesky).
     """
     mix = check_mixture(mixture)
-    n = mix.n_components
-    w, m, p = np.asarray(mix.weights), np.asarray(mix.means), np.asarray(mix.covs)
-    rows, cols = np.triu_indices(n, k=1)
-    out = np.zeros((n, n))
-    out[rows, cols] = _RunnallsCost(p)(w, m, p, rows, cols)
-    out[cols, rows] = out[rows, cols]
-    return out
+    return runnalls_cost_array(mix.weights, mix.means, mix.covs)
 
 
 def runnalls_reduce(mixture: GaussianMixture, max_components: int) -> GaussianMixture:
     r"""Reduce ``mixture`` to at most ``max_components`` mixands by Runnalls' greedy method.
 
-    Repeatedly merges (moment-preservingly) the pair of least :math:`B(i,j)`
-    (:func:`runnalls_cost`). Every merge preserves the whole mixture's mean and covariance.
-    A mixture already small enough is returned unchanged.
+    Zero-weight mixands are dropped first; then the pair of least :math:`B(i,j)`
+    (:func:`runnalls_cost`) is merged (moment-preservingly) until ``max_components``
+    remain: the merged mixand takes the smaller index, ties go to the lexicographically
+    smallest pair, the survivors keep their order. Every merge preserves the whole mixture's
+    mean and covariance. A mixture already small enough is returned unchanged.
     """
     mix = check_mixture(mixture)
     n_max = check_max_components(max_components)
     if mix.n_components <= n_max:
         return mix
-    fn = _RunnallsCost(np.asarray(mix.covs))
-    return greedy_reduce(mix, n_max, fn, on_merge=fn.refresh)
+    mix = mix.prune()
+    if mix.n_components <= n_max:
+        return mix
+    w, m, p, _ = runnalls_reduce_arrays(mix.weights[None], mix.means[None], mix.covs[None], n_max)
+    return GaussianMixture.unchecked(w[0], m[0], p[0])
+
+
+def runnalls_reduce_batch(
+    mixtures: Sequence[GaussianMixture], max_components: int
+) -> list[GaussianMixture]:
+    """``[runnalls_reduce(mix, max_components) for mix in mixtures]``, bit for bit, with one
+    compiled call for all the mixtures of one dimension and one size (after pruning)."""
+    n_max = check_max_components(max_components)
+    out = [check_mixture(mix, f"mixtures[{b}]") for b, mix in enumerate(mixtures)]
+    groups: dict[tuple[int, int], list[int]] = {}
+    for b, mix in enumerate(out):
+        if mix.n_components <= n_max:
+            continue
+        out[b] = mix = mix.prune()
+        if mix.n_components > n_max:
+            groups.setdefault((mix.n_components, mix.dim), []).append(b)
+    for idx in groups.values():
+        w, m, p, _ = runnalls_reduce_arrays(
+            np.stack([out[b].weights for b in idx]),
+            np.stack([out[b].means for b in idx]),
+            np.stack([out[b].covs for b in idx]),
+            n_max,
+        )
+        for q, b in enumerate(idx):
+            out[b] = GaussianMixture.unchecked(w[q], m[q], p[q])
+    return out

@@ -45,7 +45,7 @@ from scipy.special import softmax
 from .._numeric import logsumexp
 from .._validate import FloatArray, IntArray, check_int
 from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities, solve_checked
-from ..mixture import GaussianMixture, symmetrize
+from ..mixture import GaussianMixture
 from ..policy import (
     UCB1,
     ActiveInference,
@@ -57,7 +57,7 @@ from ..policy import (
     ThompsonSampling,
     argmin_within_tolerance,
 )
-from ..reduction import Runnalls
+from ..reduction import Runnalls, runnalls_reduce_batch
 from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
 from .dynamics import Timeline, is_dynamic
@@ -787,133 +787,8 @@ def _psda_combine(
     return GaussianMixture.unchecked(weights, means, covs).prune(), float(gamma[1])
 
 
-def _logdet(p: FloatArray) -> FloatArray:
-    sign, logdet = np.linalg.slogdet(p)
-    return np.asarray(np.where(sign > 0, logdet, -np.inf))
-
-
-def _merge(
-    w_i: FloatArray,
-    m_i: FloatArray,
-    p_i: FloatArray,
-    w_j: FloatArray,
-    m_j: FloatArray,
-    p_j: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The moment-preserving merge of :mod:`oacmab.reduction` (``merge_moments``), elementwise
-    over leading axes."""  # fmt: skip
-    w = w_i + w_j
-    pos = np.asarray(w) > 0
-    w_safe = np.where(pos, w, 1.0)
-    a = np.where(pos, w_i / w_safe, 1.0)[..., None]
-    b = np.where(pos, w_j / w_safe, 0.0)[..., None]
-    m = a * m_i + b * m_j
-    diff = m_i - m_j
-    p = (a[..., None] * p_i + b[..., None] * p_j) + (a * b)[..., None] * (
-        diff[..., :, None] * diff[..., None, :]
-    )
-    return w, m, symmetrize(p)
-
-
-@njit(cache=True, error_model="numpy")
-def _merged_covs(
-    w: FloatArray,
-    m: FloatArray,
-    p: FloatArray,
-    i: IntArray,
-    j: IntArray,
-    w_out: FloatArray,
-    p_out: FloatArray,
-) -> None:  # pragma: no cover - compiled
-    """Weights and covariances of :func:`_merge` of mixands i[b, q] and j[b, q] of mixture b,
-    without gathering the inputs: the same IEEE operations in the same order (products and
-    sums as numpy evaluates the expression, then the symmetrisation)."""  # fmt: skip
-    n_b, n_q = i.shape
-    d = m.shape[2]
-    t = np.empty((d, d))
-    for b in range(n_b):
-        for q in range(n_q):
-            ii, jj = i[b, q], j[b, q]
-            wi, wj = w[b, ii], w[b, jj]
-            wt = wi + wj
-            if wt > 0:
-                a = wi / wt
-                c = wj / wt
-            else:
-                a = 1.0
-                c = 0.0
-            w_out[b, q] = wt
-            ac = a * c
-            for k in range(d):
-                dk = m[b, ii, k] - m[b, jj, k]
-                for l in range(d):
-                    dl = m[b, ii, l] - m[b, jj, l]
-                    t[k, l] = (a * p[b, ii, k, l] + c * p[b, jj, k, l]) + ac * (dk * dl)
-            for k in range(d):
-                for l in range(d):
-                    p_out[b, q, k, l] = 0.5 * (t[k, l] + t[l, k])
-
-
-def _runnalls_batch(mixtures: list[GaussianMixture], limit: int) -> list[GaussianMixture]:
-    """``runnalls_reduce(mix, limit)`` of B mixtures of the same size n > limit, together.
-
-    The greedy loop of :func:`oacmab.reduction.runnalls_reduce` (pair costs cached, least cost
-    merged, ties to the lexicographically smallest pair, the merged mixand at the smaller
-    index, only its row recomputed), with every array operation elementwise over the batch
-    axis, so each mixture's result is the one-at-a-time result (the equality tests check it).
-    """
-    n_mix, n = len(mixtures), mixtures[0].n_components
-    w = np.stack([np.array(m.weights) for m in mixtures])  # (B, n)
-    m = np.stack([np.array(x.means) for x in mixtures])  # (B, n, d)
-    p = np.stack([np.array(x.covs) for x in mixtures])  # (B, n, d, d)
-    logdet = _logdet(p)
-    batch = np.arange(n_mix)
-
-    def pair_cost(i: IntArray, j: IntArray) -> FloatArray:
-        """Costs (B, P) of merging i[b, q] with j[b, q]."""
-        bb = batch[:, None]
-        i = np.ascontiguousarray(i, dtype=np.int64)
-        j = np.ascontiguousarray(j, dtype=np.int64)
-        w_ij = np.empty(i.shape)
-        p_ij = np.empty((*i.shape, p.shape[-1], p.shape[-1]))
-        _merged_covs(w, m, p, i, j, w_ij, p_ij)
-        ld = _logdet(p_ij)
-        cost = 0.5 * (w_ij * ld - w[bb, i] * logdet[bb, i] - w[bb, j] * logdet[bb, j])
-        return np.asarray(cost, dtype=np.float64)
-
-    active = np.ones((n_mix, n), dtype=bool)
-    cost = np.full((n_mix, n, n), np.inf)
-    rows, cols = np.triu_indices(n, k=1)
-    c0 = pair_cost(
-        np.broadcast_to(rows, (n_mix, rows.size)), np.broadcast_to(cols, (n_mix, rows.size))
-    )
-    cost[:, rows, cols] = c0
-    cost[:, cols, rows] = c0
-    for _ in range(n - limit):
-        flat = np.argmin(cost.reshape(n_mix, n * n), axis=1)
-        i, j = np.divmod(flat, n)
-        i, j = np.minimum(i, j), np.maximum(i, j)
-        w_new, m_new, p_new = _merge(w[batch, i], m[batch, i], p[batch, i], w[batch, j],
-                                     m[batch, j], p[batch, j])  # fmt: skip
-        w[batch, i], m[batch, i], p[batch, i] = w_new, m_new, p_new
-        active[batch, j] = False
-        cost[batch, j, :] = np.inf
-        cost[batch, :, j] = np.inf
-        logdet[batch, i] = _logdet(p[batch, i])
-        others = active.copy()
-        others[batch, i] = False
-        n_others = int(others[0].sum())
-        if n_others:
-            idx = np.nonzero(others)[1].reshape(n_mix, n_others)
-            row = pair_cost(np.broadcast_to(i[:, None], idx.shape), idx)
-            cost[batch[:, None], i[:, None], idx] = row
-            cost[batch[:, None], idx, i[:, None]] = row
-    out = []
-    for b in range(n_mix):
-        keep = np.flatnonzero(active[b])
-        weights = w[b, keep]
-        out.append(GaussianMixture.unchecked(weights / weights.sum(), m[b, keep], p[b, keep]))
-    return out
+#: ``runnalls_reduce(mix, limit)`` of B mixtures of one size together, in one compiled call.
+_runnalls_batch = runnalls_reduce_batch
 
 
 def _negative_combine(

@@ -1,0 +1,373 @@
+r"""Compiled Runnalls (2007) greedy reduction on arrays, one mixture or a batch of B.
+
+The algorithm of :func:`oacmab.reduction.runnalls_reduce` (docs of :mod:`._greedy`): the pair
+costs
+
+    B(i,j) = 0.5 [(w_i + w_j) log|P_ij| - w_i log|P_i| - w_j log|P_j|]
+
+(``P_ij`` the covariance of the moment-preserving merge of i and j) are computed once; the
+pair of least cost is merged, the merged mixand taking the smaller index; ties go to the
+lexicographically smallest pair; only the merged mixand's costs are recomputed; the survivors
+keep their order and their weights are renormalised.
+
+Floating point, stated once:
+
+* The merge is the IEEE operation sequence of :func:`._greedy.merge_moments`:
+  ``a = w_i/w``, ``c = w_j/w``, ``m = a m_i + c m_j``,
+  ``P = sym((a P_i + c P_j) + (a c)(dd^T))``, ``sym(X) = 0.5 (X + X^T)``.
+* The cost is evaluated as ``0.5 (w log|P_ij| - (w_i log|P_i| + w_j log|P_j|))``, which is
+  bitwise symmetric in (i, j) (the merged covariance is too), so the cost matrix is exactly
+  symmetric whatever order a pair was evaluated in, and costs that are equal in exact
+  arithmetic because two mixands are copies of each other are equal in floating point: the
+  tie rule (lexicographically smallest pair) decides them, not rounding.
+* ``log|P|`` is ``2 sum_k log L_kk`` of a Cholesky factor, right-looking and two columns at a
+  time, so that the inner loops are independent row updates run in ``VW``-lane vectors
+  (:mod:`oacmab.update._simd`: lane by lane the scalar IEEE operations); each entry is still
+  updated in the order ``k = 0, 1, ...`` of the textbook dot-product form. The work arrays
+  carry ``VW`` columns of zero padding so that a row is processed in whole vectors from any
+  start (the padding stays zero). When a pivot is not > 0 (or NaN) the factorisation stops
+  and ``log|P| = -inf``.
+  ``numpy.linalg.slogdet``, used before, gave ``-inf`` for sign <= 0, i.e. for a singular
+  matrix and an indefinite one with an odd number of negative eigenvalues; Cholesky gives
+  ``-inf`` for those and also for an indefinite matrix with an even number (where slogdet
+  gave a finite, meaningless value): none of them is a covariance. Between SPD mixands this
+  only happens when a merged covariance is singular to working precision. The consequences
+  are those of the cost formula: a merged ``-inf`` makes the cost ``-inf`` (that pair is
+  merged first), a mixand's own ``-inf`` makes its costs ``+inf`` or NaN; NaN costs are chosen
+  first, as ``numpy.argmin`` chose them before.
+* Covariances are symmetrised on entry (``0.5 (P + P^T)``, a no-op for the exactly symmetric
+  covariances of a :class:`~oacmab.mixture.GaussianMixture` built by its constructor), so
+  each merged ``P_ij`` is exactly symmetric and its costs read one triangle.
+
+No fastmath: every result is a fixed sequence of IEEE operations, so a mixture's result does
+not depend on the other mixtures of a batch (``tests/test_reduction.py`` checks it bit for
+bit).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from .._validate import FloatArray, IntArray
+from ..update._simd import VW, vload, vsplat, vstore
+from ._greedy import check_max_components
+
+
+@njit(cache=True, error_model="numpy")
+def _chol_logdet(s: FloatArray) -> float:  # pragma: no cover - compiled
+    """``log|S|`` of the SPD ``S`` (d, d) held in the upper triangle of ``s`` (d, d + VW)
+    (``s[l, k]``, ``k >= l``; row l becomes column l of the lower factor), by Cholesky;
+    destroys ``s``. Columns d.. of ``s`` are zero padding (they stay zero), so a row is
+    processed in whole vectors from any start. ``-inf`` when a pivot is not positive
+    (singular or indefinite to working precision)."""
+    d, width = s.shape
+    acc = 0.0
+    j = 0
+    while j < d:
+        # columns j and j + 1 (when there is one) together: row j + 1 is updated by column
+        # j and factored first, then each later row is updated by both in one pass, entry
+        # by entry in the order j, j + 1 (the operations of one column at a time)
+        piv = s[j, j]
+        if not piv > 0.0:
+            return -math.inf
+        r = math.sqrt(piv)
+        acc += math.log(r)
+        vr = vsplat(r)
+        row_j = j * width
+        for t in range(j + 1, d, VW):
+            vstore(s, row_j + t, vload(s, row_j + t) / vr)
+        j1 = j + 1
+        if j1 == d:
+            break
+        row_1 = j1 * width
+        vl = vsplat(s[j, j1])
+        for t in range(j1, d, VW):
+            vstore(s, row_1 + t, vload(s, row_1 + t) - vload(s, row_j + t) * vl)
+        piv = s[j1, j1]
+        if not piv > 0.0:
+            return -math.inf
+        r = math.sqrt(piv)
+        acc += math.log(r)
+        vr = vsplat(r)
+        for t in range(j1 + 1, d, VW):
+            vstore(s, row_1 + t, vload(s, row_1 + t) / vr)
+        for k in range(j1 + 1, d):
+            vl = vsplat(s[j, k])
+            vl1 = vsplat(s[j1, k])
+            row_k = k * width
+            for t in range(k, d, VW):
+                x = vload(s, row_k + t) - vload(s, row_j + t) * vl
+                vstore(s, row_k + t, x - vload(s, row_1 + t) * vl1)
+        j += 2
+    return 2.0 * acc
+
+
+@njit(cache=True, error_model="numpy")
+def _own_logdet(p: FloatArray, u: int, s: FloatArray) -> float:  # pragma: no cover - compiled
+    """``log|P_u|`` of mixand u of the padded ``p`` (n, d, d + VW), through ``s``."""
+    d, width = s.shape
+    for l in range(d):
+        src = (u * d + l) * width
+        for t in range(l, d, VW):
+            vstore(s, l * width + t, vload(p, src + t))
+    return _chol_logdet(s)
+
+
+@njit(cache=True, error_model="numpy")
+def _pair_cost(
+    w: FloatArray,
+    m: FloatArray,
+    p: FloatArray,
+    logdet: FloatArray,
+    i: int,
+    j: int,
+    s: FloatArray,
+    diff: FloatArray,
+) -> float:  # pragma: no cover - compiled
+    """``B(i,j)`` of mixands i, j of (w (n,), m (n, d + VW), p (n, d, d + VW), zero padded)
+    with their log-determinants ``logdet`` (n,); ``s`` (d, d + VW) and ``diff`` (d + VW,)
+    are zero-padded scratch."""
+    d, width = s.shape
+    wi = w[i]
+    wj = w[j]
+    wt = wi + wj
+    if wt > 0.0:
+        a = wi / wt
+        c = wj / wt
+    else:  # two zero weights: a zero-weight copy of i (as merge_moments)
+        a = 1.0
+        c = 0.0
+    va = vsplat(a)
+    vc = vsplat(c)
+    vac = vsplat(a * c)
+    for t in range(0, d, VW):
+        vstore(diff, t, vload(m, i * width + t) - vload(m, j * width + t))
+    for l in range(d):
+        vdl = vsplat(diff[l])
+        src_i = (i * d + l) * width
+        src_j = (j * d + l) * width
+        row = l * width
+        for t in range(l, d, VW):
+            p_t = va * vload(p, src_i + t) + vc * vload(p, src_j + t)
+            vstore(s, row + t, p_t + vac * (vdl * vload(diff, t)))
+    ld = _chol_logdet(s)
+    return float(0.5 * (wt * ld - (wi * logdet[i] + wj * logdet[j])))
+
+
+@njit(cache=True, error_model="numpy")
+def _merge_into(
+    w: FloatArray, m: FloatArray, p: FloatArray, i: int, j: int, t: FloatArray, diff: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """Overwrite mixand i by the moment-preserving merge of i and j (merge_moments'
+    operations, on the padded arrays; the padding stays zero); ``t`` and ``diff`` scratch."""
+    d = t.shape[0]
+    wi = w[i]
+    wj = w[j]
+    wt = wi + wj
+    if wt > 0.0:
+        a = wi / wt
+        c = wj / wt
+    else:
+        a = 1.0
+        c = 0.0
+    ac = a * c
+    for k in range(d):
+        diff[k] = m[i, k] - m[j, k]
+    for k in range(d):
+        m[i, k] = a * m[i, k] + c * m[j, k]
+    for k in range(d):
+        dk = diff[k]
+        for l in range(d):
+            t[k, l] = (a * p[i, k, l] + c * p[j, k, l]) + ac * (dk * diff[l])
+    for k in range(d):
+        for l in range(d):
+            p[i, k, l] = 0.5 * (t[k, l] + t[l, k])
+    w[i] = wt
+
+
+@njit(cache=True, error_model="numpy")
+def _load(
+    w_in: FloatArray,
+    m_in: FloatArray,
+    p_in: FloatArray,
+    w: FloatArray,
+    m: FloatArray,
+    p: FloatArray,
+    logdet: FloatArray,
+    s: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Copy one mixture (w_in (n,), m_in (n, d), p_in (n, d, d)) into the zero-padded work
+    arrays, covariances symmetrised, and the mixands' log-determinants into ``logdet``."""
+    n, d = m_in.shape
+    for u in range(n):
+        w[u] = w_in[u]
+        for k in range(d):
+            m[u, k] = m_in[u, k]
+        for k in range(d):
+            for l in range(d):
+                p[u, k, l] = 0.5 * (p_in[u, k, l] + p_in[u, l, k])
+    for u in range(n):
+        logdet[u] = _own_logdet(p, u, s)
+
+
+@njit(cache=True, error_model="numpy")
+def _reduce_batch(
+    w_in: FloatArray,
+    m_in: FloatArray,
+    p_in: FloatArray,
+    w_out: FloatArray,
+    m_out: FloatArray,
+    p_out: FloatArray,
+    merges: IntArray,
+) -> None:  # pragma: no cover - compiled
+    """Reduce mixture b of (w_in (B, n), m_in (B, n, d), p_in (B, n, d, d)) to
+    ``N = w_out.shape[1]`` mixands, for every b, into w_out (B, N), m_out (B, N, d),
+    p_out (B, N, d, d); ``merges`` (B, n - N, 2) receives the merged pairs (i < j), in order.
+    Scratch arrays are allocated once per call."""
+    n_b, n, d = m_in.shape
+    n_keep = w_out.shape[1]
+    width = d + VW
+    w = np.empty(n)
+    m = np.zeros((n, width))
+    p = np.zeros((n, d, width))
+    logdet = np.empty(n)
+    cost = np.empty((n, n))
+    active = np.empty(n, dtype=np.bool_)
+    s = np.zeros((d, width))
+    diff = np.zeros(width)
+    for b in range(n_b):
+        _load(w_in[b], m_in[b], p_in[b], w, m, p, logdet, s)
+        for u in range(n):
+            active[u] = True
+        for i in range(n):
+            for j in range(i + 1, n):
+                cost[i, j] = _pair_cost(w, m, p, logdet, i, j, s, diff)
+        for step in range(n - n_keep):
+            # least cost over the active pairs i < j in lexicographic order: the first NaN,
+            # else the first minimum (numpy.argmin's rule on the symmetric matrix)
+            bi = -1
+            bj = -1
+            best = math.inf
+            for i in range(n):
+                if not active[i]:
+                    continue
+                for j in range(i + 1, n):
+                    if not active[j]:
+                        continue
+                    c = cost[i, j]
+                    if bi < 0 or c < best or (c != c and best == best):
+                        bi = i
+                        bj = j
+                        best = c
+                    if best != best:
+                        break
+                if best != best:
+                    break
+            merges[b, step, 0] = bi
+            merges[b, step, 1] = bj
+            _merge_into(w, m, p, bi, bj, s, diff)
+            active[bj] = False
+            logdet[bi] = _own_logdet(p, bi, s)
+            for k in range(n):
+                if active[k] and k != bi:
+                    c = _pair_cost(w, m, p, logdet, bi, k, s, diff)
+                    if k < bi:
+                        cost[k, bi] = c
+                    else:
+                        cost[bi, k] = c
+        total = 0.0
+        for u in range(n):
+            if active[u]:
+                total += w[u]
+        q = 0
+        for u in range(n):
+            if active[u]:
+                w_out[b, q] = w[u] / total
+                for k in range(d):
+                    m_out[b, q, k] = m[u, k]
+                for k in range(d):
+                    for l in range(d):
+                        p_out[b, q, k, l] = p[u, k, l]
+                q += 1
+
+
+@njit(cache=True, error_model="numpy")
+def _cost_matrix(
+    w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """All pair costs of one mixture (w (n,), m (n, d), p (n, d, d)) into ``out`` (n, n),
+    symmetric with a zero diagonal."""
+    n, d = m_in.shape
+    width = d + VW
+    w = np.empty(n)
+    m = np.zeros((n, width))
+    p = np.zeros((n, d, width))
+    logdet = np.empty(n)
+    s = np.zeros((d, width))
+    diff = np.zeros(width)
+    _load(w_in, m_in, p_in, w, m, p, logdet, s)
+    for i in range(n):
+        out[i, i] = 0.0
+        for j in range(i + 1, n):
+            c = _pair_cost(w, m, p, logdet, i, j, s, diff)
+            out[i, j] = c
+            out[j, i] = c
+
+
+def _stack(x: Any, ndim: int, name: str) -> FloatArray:
+    arr = np.ascontiguousarray(x, dtype=np.float64)
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    return arr
+
+
+def runnalls_reduce_arrays(
+    weights: Any, means: Any, covs: Any, max_components: int
+) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+    """Runnalls' greedy reduction of B mixtures of n mixands each, to ``N = min(n,
+    max_components)`` mixands each, in one compiled call.
+
+    Args:
+        weights: ``(B, n)``, positive (zero-weight mixands must be pruned first: each
+            mixture's weights are renormalised, not checked).
+        means: ``(B, n, d)``; covs: ``(B, n, d, d)`` symmetric positive definite.
+        max_components: ``N >= 1``.
+
+    Returns:
+        ``(weights (B, N), means (B, N, d), covs (B, N, d, d), merges (B, n - N, 2))``:
+        the reduced mixtures and, per mixture, the merged pairs ``(i, j)``, ``i < j``, in
+        the order merged (indices into the input; the merge is stored at ``i``).
+    """
+    w = _stack(weights, 2, "weights")
+    m = _stack(means, 3, "means")
+    p = _stack(covs, 4, "covs")
+    n_b, n = w.shape
+    if m.shape[:2] != (n_b, n) or m.shape[2] < 1:
+        raise ValueError(f"means must have shape (B, n, d) = ({n_b}, {n}, d), got {m.shape}")
+    d = m.shape[2]
+    if p.shape != (n_b, n, d, d):
+        raise ValueError(f"covs must have shape (B, n, d, d) = {(n_b, n, d, d)}, got {p.shape}")
+    if n < 1:
+        raise ValueError("weights must hold at least one mixand per mixture, got n = 0")
+    n_keep = min(n, check_max_components(max_components))
+    w_out = np.empty((n_b, n_keep))
+    m_out = np.empty((n_b, n_keep, d))
+    p_out = np.empty((n_b, n_keep, d, d))
+    merges = np.empty((n_b, n - n_keep, 2), dtype=np.int64)
+    _reduce_batch(w, m, p, w_out, m_out, p_out, merges)
+    return w_out, m_out, p_out, merges
+
+
+def runnalls_cost_array(weights: FloatArray, means: FloatArray, covs: FloatArray) -> FloatArray:
+    """The (n, n) matrix of ``B(i,j)`` of one mixture (w (n,), m (n, d), p (n, d, d)), by
+    the compiled cost of the reduction."""
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    m = np.ascontiguousarray(means, dtype=np.float64)
+    p = np.ascontiguousarray(covs, dtype=np.float64)
+    out = np.empty((w.shape[0], w.shape[0]))
+    _cost_matrix(w, m, p, out)
+    return out
