@@ -1,24 +1,46 @@
 """Mission service throughput: reports ingested per second and decision latency (p50/p99).
 
-A mission with K = 15 sites, C = 3, F = 12 (every belief at 10 mixands once warmed up) is served
-by a real uvicorn process on 127.0.0.1; reports come from 4 concurrent clients, each request
-with an Idempotency-Key; decisions are timed one at a time from the client (HTTP round trip
-included). SQLite always; PostgreSQL when ``--pg URL`` is given (an empty database).
+A mission with K = 15 sites, C = 3, F = 12 (every belief at 10 mixands once warmed up: 12
+reports per site first) is served by a real uvicorn process (``oacmab serve``) on 127.0.0.1.
 
-    python benchmarks/service.py [--pg postgresql+psycopg://USER@HOST:PORT/DB] [--reports 400]
+- reports/s: ``--clients`` concurrent HTTP clients send ``--reports`` reports in all, each with
+  its own Idempotency-Key, each answered only once committed; the wall time from the first
+  request to the last answer. Also the server's CPU time per report (utime + stime of the
+  server process, from /proc: the part that does not depend on the other processes of the
+  machine).
+- decision p50/p99: ``--decisions`` decisions one after the other from a robot client, timed
+  at the client (HTTP round trip included), with no other load on the mission; and the same
+  while the report clients keep sending ("under load").
+
+Every figure is the median over ``--repeat`` repetitions (the same server and mission). SQLite
+(WAL, synchronous=FULL) always; PostgreSQL too: a throwaway cluster is created with initdb and
+pg_ctl in a temporary directory (the Debian binaries under /usr/lib/postgresql/*/bin; fsync on,
+synchronous_commit on: as durable as SQLite FULL), or ``--pg URL`` names an empty database,
+or ``--no-pg`` skips it.
+
+``--profile`` also prints where one report's time goes: the server's timing spans
+(``OACMAB_SERVICE_SPANS``) for sequential reports (one client) and for the concurrent ones.
+
+    python benchmarks/service.py [--clients 16] [--reports 800] [--repeat 3] [--profile]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import glob
+import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -26,8 +48,10 @@ import numpy as np
 from oacmab.service.mission import parse_mission
 from oacmab.service.store import Store
 
+K, C, F = 15, 3, 12
 
-def mission(k: int = 15, c: int = 3, f: int = 12) -> dict[str, object]:
+
+def mission(k: int = K, c: int = C, f: int = F) -> dict[str, object]:
     rng = np.random.default_rng(0)
     return {
         "name": "bench",
@@ -48,88 +72,288 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def run(url: str, n_reports: int, n_decisions: int, clients: int = 4) -> dict[str, float]:
-    store = Store(url)
-    spec = parse_mission(mission())
-    store.create_mission(spec)
-    sci = store.create_token("bench", "scientist", "bench")
-    robot = store.create_token("bench", "robot", "bench")
-    store.close()
-    port = free_port()
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "oacmab.service", "serve", "--db", url, "--port", str(port)],
-        env=env,
-        stdout=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}/api/missions/bench"
+@contextlib.contextmanager
+def throwaway_postgres() -> Iterator[str]:
+    """A fresh PostgreSQL cluster (durable settings) with an empty database; yields its URL."""
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    if not found:
+        raise SystemExit("no PostgreSQL under /usr/lib/postgresql/*/bin: give --pg URL or --no-pg")
+    bindir = Path(found[-1]).parent
+    tmp = Path(tempfile.mkdtemp(prefix="oacmab-bench-pg-"))
+    run: list[str] = []
+    if os.geteuid() == 0:  # initdb refuses root: the cluster belongs to the postgres user
+        shutil.chown(tmp, "postgres", "postgres")
+        run = ["runuser", "-u", "postgres", "--"]
+    data, port = tmp / "data", free_port()
+    initdb = [str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "-A", "trust"]
+    subprocess.run([*run, *initdb, "-E", "UTF8"], check=True, capture_output=True)
+    opts = f"-p {port} -k {tmp} -c listen_addresses=127.0.0.1 -c max_connections=100"
+    pg_ctl = [str(bindir / "pg_ctl"), "-D", str(data), "-l", str(tmp / "log"), "-w"]
+    subprocess.run([*run, *pg_ctl, "-o", opts, "start"], check=True, capture_output=True)
     try:
-        for _ in range(600):
+        import psycopg
+
+        with psycopg.connect(
+            f"postgresql://postgres@127.0.0.1:{port}/postgres", autocommit=True
+        ) as conn:
+            conn.execute("CREATE DATABASE bench")
+        yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/bench"
+    finally:
+        subprocess.run(
+            [*run, str(bindir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"],
+            capture_output=True,
+        )
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class Bench:
+    """One server on one database, with the clients of every phase."""
+
+    def __init__(self, url: str, spans: Path | None) -> None:
+        store = Store(url)
+        store.create_mission(parse_mission(mission()))
+        self.sci = store.create_token("bench", "scientist", "bench")
+        self.robot = store.create_token("bench", "robot", "bench")
+        store.close()
+        port = free_port()
+        env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+        if spans is not None:
+            env["OACMAB_SERVICE_SPANS"] = str(spans)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "oacmab.service", "serve", "--db", url, "--port", str(port)],
+            env=env,
+            stdout=subprocess.DEVNULL,
+        )
+        self.root = f"http://127.0.0.1:{port}"
+        self.base = f"{self.root}/api/missions/bench"
+        self.keys = 0
+        for _ in range(1200):
             try:
-                httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1)
+                httpx.get(f"{self.root}/api/health", timeout=1)
                 break
             except httpx.TransportError:
                 time.sleep(0.1)
-        rng = np.random.default_rng(2)
-        # warm up: 12 reports per site so that every belief holds 10 mixands
-        with httpx.Client(headers={"Authorization": f"Bearer {sci}"}, timeout=60) as h:
-            for i in range(15 * 12):
-                h.post(
-                    f"{base}/reports",
-                    json={"site": i % 15, "label": int(rng.integers(12))},
-                    headers={"Idempotency-Key": f"w{i}"},
-                ).raise_for_status()
+        else:
+            raise RuntimeError("the server did not start")
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(30)
+
+    def _key(self) -> str:
+        self.keys += 1
+        return f"k{self.keys}"
+
+    def reports(self, n: int, clients: int, seed: int, stop: threading.Event | None = None) -> int:
+        """``n`` reports from ``clients`` concurrent clients (until ``stop`` if given)."""
+        keys = [[self._key() for _ in range(n // clients)] for _ in range(clients)]
+        sent = [0] * clients
 
         def send(c: int) -> None:
-            r = np.random.default_rng([3, c])
-            with httpx.Client(headers={"Authorization": f"Bearer {sci}"}, timeout=60) as h:
-                for i in range(n_reports // clients):
+            r = np.random.default_rng([seed, c])
+            with httpx.Client(headers={"Authorization": f"Bearer {self.sci}"}, timeout=120) as h:
+                for i, key in enumerate(keys[c]):
+                    if stop is not None and stop.is_set():
+                        return
                     h.post(
-                        f"{base}/reports",
-                        json={"site": int(r.integers(15)), "label": int(r.integers(12))},
-                        headers={"Idempotency-Key": f"c{c}-{i}"},
+                        f"{self.base}/reports",
+                        json={"site": int(r.integers(K)), "label": int(r.integers(F))},
+                        headers={"Idempotency-Key": key},
                     ).raise_for_status()
+                    sent[c] = i + 1
 
-        tic = time.perf_counter()
         threads = [threading.Thread(target=send, args=(c,)) for c in range(clients)]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
-        rate = (n_reports // clients * clients) / (time.perf_counter() - tic)
+        return sum(sent)
+
+    def warm_up(self) -> None:
+        """12 reports per site: every belief at 10 mixands (reduced on every later report)."""
+        rng = np.random.default_rng(2)
+        with httpx.Client(headers={"Authorization": f"Bearer {self.sci}"}, timeout=120) as h:
+            for i in range(K * 12):
+                h.post(
+                    f"{self.base}/reports",
+                    json={"site": i % K, "label": int(rng.integers(F))},
+                    headers={"Idempotency-Key": self._key()},
+                ).raise_for_status()
+
+    def rate(self, n: int, clients: int, seed: int) -> tuple[float, float]:
+        """(reports/s, server CPU ms per report)."""
+        cpu0, tic = cpu_seconds(self.proc.pid), time.perf_counter()
+        done = self.reports(n, clients, seed)
+        wall, cpu = time.perf_counter() - tic, cpu_seconds(self.proc.pid) - cpu0
+        return done / wall, cpu / done * 1e3
+
+    def decisions(self, n: int) -> np.ndarray:
+        """Client-side latencies (ms) of ``n`` decisions, one after the other."""
         lat = []
-        with httpx.Client(headers={"Authorization": f"Bearer {robot}"}, timeout=60) as h:
-            for i in range(n_decisions):
+        with httpx.Client(headers={"Authorization": f"Bearer {self.robot}"}, timeout=120) as h:
+            for _ in range(n):
                 t0 = time.perf_counter()
-                h.post(f"{base}/decisions", headers={"Idempotency-Key": f"d{i}"}).raise_for_status()
+                h.post(
+                    f"{self.base}/decisions", headers={"Idempotency-Key": self._key()}
+                ).raise_for_status()
                 lat.append(time.perf_counter() - t0)
-        p50, p99 = np.percentile(np.asarray(lat) * 1e3, [50, 99])
-        return {"reports_per_s": rate, "decision_p50_ms": float(p50), "decision_p99_ms": float(p99)}
+        return np.asarray(lat) * 1e3
+
+    def decisions_under_load(self, n: int, clients: int, seed: int) -> np.ndarray:
+        stop = threading.Event()
+        load = threading.Thread(target=self.reports, args=(10**6, clients, seed, stop))
+        load.start()
+        time.sleep(0.5)
+        try:
+            return self.decisions(n)
+        finally:
+            stop.set()
+            load.join()
+
+
+def summarise_spans(path: Path, label: str) -> None:
+    """Where the time of one report goes, from the server's spans (medians, ms)."""
+    batches: list[dict[str, Any]] = []
+    requests: list[dict[str, Any]] = []
+    for line in path.read_text().splitlines():
+        rec = json.loads(line)
+        (batches if rec["kind"] == "batch" else requests).append(rec)
+    reqs = [r for r in requests if r["path"] == "reports"]
+    if not batches or not reqs:
+        return
+    n = np.array([float(b["n"]) for b in batches])
+
+    def per_report(key: str) -> float:  # a group's cost shared by its requests
+        return float(np.median([b.get(key, 0.0) / b["n"] for b in batches]) * 1e3)
+
+    apply = np.concatenate([b.get("apply", []) for b in batches]) * 1e3
+    reduce = np.concatenate([b.get("reduce", []) for b in batches]) * 1e3
+    print(f"\n{label}: {len(reqs)} reports in {len(batches)} groups, mean group {n.mean():.2f}")
+    print("| span | median ms per report |")
+    print("| --- | --- |")
+    med = lambda key: float(np.median([r[key] for r in reqs]) * 1e3)  # noqa: E731
+    rows = [
+        (
+            "handler, from its start to the response (HTTP parse by uvicorn not included)",
+            med("handler"),
+        ),
+        ("  parse body, auth (sha256 + cached lookup), validate", med("parse_auth_validate")),
+        ("  wait: queued + group transaction (shared), until committed", med("wait")),
+        (
+            "group: lock the mission row (BEGIN IMMEDIATE / FOR UPDATE) + load it",
+            per_report("lock"),
+        ),
+        ("group: Idempotency-Key lookup (one query per group)", per_report("idempotency")),
+        ("group: bring the cached state to the log (catch-up check)", per_report("catch_up")),
+        ("group: copy of the state (isolation of a failing request)", per_report("backup")),
+        ("apply one report (PSDA update + reduction)", float(np.median(apply))),
+        ("  of which the reduction 20 -> 10 mixands", float(np.median(reduce))),
+        ("group: insert events + keys, update counters", per_report("insert")),
+        ("group: commit (fsync)", per_report("commit")),
+    ]
+    for name, v in rows:
+        print(f"| {name} | {v:.2f} |")
+
+
+def measure(
+    name: str, url: str, args: argparse.Namespace, spans_dir: Path | None
+) -> list[dict[str, object]]:
+    spans = spans_dir / f"{name}.jsonl" if spans_dir is not None else None
+    bench = Bench(url, spans)
+    rows: list[dict[str, object]] = []
+    try:
+        bench.warm_up()
+        if spans is not None:
+            spans.write_text("")  # drop the warm-up's spans
+            t0 = time.perf_counter()
+            bench.rate(args.profile_reports, 1, 90)
+            rtt = (time.perf_counter() - t0) / args.profile_reports * 1e3
+            summarise_spans(spans, f"{name}, one client (client round trip {rtt:.2f} ms)")
+        for clients in args.clients:
+            if spans is not None:
+                spans.write_text("")
+            rates, cpus, p50, p99, l50, l99 = [], [], [], [], [], []
+            for rep in range(args.repeat):
+                r, cpu = bench.rate(args.reports, clients, 100 + rep)
+                rates.append(r)
+                cpus.append(cpu)
+                lat = bench.decisions(args.decisions)
+                p50.append(np.percentile(lat, 50))
+                p99.append(np.percentile(lat, 99))
+                lat = bench.decisions_under_load(args.decisions, clients, 200 + rep)
+                l50.append(np.percentile(lat, 50))
+                l99.append(np.percentile(lat, 99))
+            if spans is not None:
+                summarise_spans(spans, f"{name}, {clients} clients")
+            rows.append(
+                {
+                    "backend": name,
+                    "clients": clients,
+                    "reports_per_s": float(np.median(rates)),
+                    "cpu_ms_per_report": float(np.median(cpus)),
+                    "decision_p50_ms": float(np.median(p50)),
+                    "decision_p99_ms": float(np.median(p99)),
+                    "loaded_p50_ms": float(np.median(l50)),
+                    "loaded_p99_ms": float(np.median(l99)),
+                    "all_rates": [round(x, 1) for x in rates],
+                    "all_p99": [round(float(x), 1) for x in p99],
+                }
+            )
     finally:
-        proc.terminate()
-        proc.wait(10)
+        bench.close()
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pg", help="an empty PostgreSQL database URL")
-    ap.add_argument("--reports", type=int, default=400)
-    ap.add_argument("--decisions", type=int, default=200)
+    ap.add_argument("--pg", help="an empty PostgreSQL database URL (default: a throwaway cluster)")
+    ap.add_argument("--no-pg", action="store_true", help="SQLite only")
+    ap.add_argument("--clients", type=lambda s: [int(x) for x in s.split(",")], default=[4, 16])
+    ap.add_argument("--reports", type=int, default=800, help="reports per repetition")
+    ap.add_argument("--decisions", type=int, default=200, help="decisions per repetition")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--profile", action="store_true", help="also print the server's spans")
+    ap.add_argument("--profile-reports", type=int, default=200)
+    ap.add_argument("--json", help="also write the rows as JSON to this file")
     args = ap.parse_args()
-    targets = []
-    with tempfile.TemporaryDirectory() as tmp:
-        targets.append(("SQLite", f"sqlite:///{Path(tmp) / 'bench.db'}"))
-        if args.pg:
-            targets.append(("PostgreSQL", args.pg))
-        print("| database | reports/s | decision p50 (ms) | decision p99 (ms) |")
-        print("| --- | --- | --- | --- |")
-        for name, url in targets:
-            r = run(url, args.reports, args.decisions)
-            print(
-                f"| {name} | {r['reports_per_s']:.0f} | {r['decision_p50_ms']:.1f} | "
-                f"{r['decision_p99_ms']:.1f} |",
-                flush=True,
-            )
+    if min(args.clients) < 1 or args.reports < max(args.clients) or args.repeat < 1:
+        ap.error("--clients must be >= 1, --reports >= the clients, --repeat >= 1")
+    date = subprocess.run(["date", "-u"], capture_output=True, text=True).stdout.strip()
+    load0 = os.getloadavg()
+    rows: list[dict[str, object]] = []
+    with contextlib.ExitStack() as stack:
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        spans_dir = tmp if args.profile else None
+        rows += measure("SQLite", f"sqlite:///{tmp / 'bench.db'}", args, spans_dir)
+        if not args.no_pg:
+            pg = args.pg or stack.enter_context(throwaway_postgres())
+            rows += measure("PostgreSQL", pg, args, spans_dir)
+    load1 = os.getloadavg()
+    print(
+        f"\n{date}; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} at the start, "
+        f"{load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} at the end; {os.cpu_count()} cores; "
+        f"K={K}, C={C}, F={F}, 10 mixands per site; medians of {args.repeat} repetitions of "
+        f"{args.reports} reports and {args.decisions} decisions\n"
+    )
+    print(
+        "| backend | clients | reports/s | server CPU ms/report | decision p50 (ms) | "
+        "decision p99 (ms) | decision p50/p99 under report load (ms) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(
+            f"| {r['backend']} | {r['clients']} | {r['reports_per_s']:.0f} | "
+            f"{r['cpu_ms_per_report']:.1f} | {r['decision_p50_ms']:.1f} | "
+            f"{r['decision_p99_ms']:.1f} | {r['loaded_p50_ms']:.0f} / {r['loaded_p99_ms']:.0f} |"
+        )
+    if args.json:
+        Path(args.json).write_text(json.dumps({"date": date, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

@@ -6,9 +6,11 @@ field, header or parameter when there is one). Nothing is stored for a request t
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import math
+import time
 from datetime import UTC, datetime
 from importlib.resources import files
 from typing import Any
@@ -20,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
 from .engine import MissionState, psi_summary, supports_negative
-from .store import Applied, Conflict, MissionInfo, Principal, Store
+from .store import SPANS, Applied, Conflict, MissionInfo, Principal, Store
 
 __all__ = ["MAX_BODY", "create_app"]
 
@@ -145,15 +147,36 @@ def create_app(store: Store) -> FastAPI:
             raise ApiError(422, f"label must be in 0..{f - 1}, got {label}", "label")
 
     async def write(
-        info: MissionInfo, p: Principal, key: str | None, h: str, fn: Any, status: int
+        request: Request,
+        info: MissionInfo,
+        p: Principal,
+        key: str | None,
+        h: str,
+        fn: Any,
+        status: int,
     ) -> JSONResponse:
+        """Queue the write for the mission's writer (group commit, :mod:`.store`) and answer
+        once its group is committed; the event loop is free meanwhile."""
+        t_submit = time.perf_counter()
         try:
-            code, body = await run_in_threadpool(store.write, info, p, key, h, fn, status)
+            code, body = await asyncio.wrap_future(store.submit(info, p, key, h, fn, status))
         except Conflict:
             raise ApiError(
                 409, "Idempotency-Key already used with another request", "Idempotency-Key"
             ) from None
-        return JSONResponse(body, status_code=code)
+        response = JSONResponse(body, status_code=code)
+        if SPANS.enabled:
+            t0 = request.state.t0
+            SPANS.emit(
+                {
+                    "kind": "request",
+                    "path": request.url.path.rsplit("/", 1)[-1],
+                    "parse_auth_validate": t_submit - t0,
+                    "wait": time.perf_counter() - t_submit,
+                    "handler": time.perf_counter() - t0,
+                }
+            )
+        return response
 
     # ------------------------------------------------------------------------ routes
     @app.get("/api/health")
@@ -196,6 +219,7 @@ def create_app(store: Store) -> FastAPI:
 
     @app.post("/api/missions/{name}/decisions", status_code=200)
     async def decisions(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
         info, p = principal(request, name, ("robot",))
         key = key_of(request)
         raw = await request.body()
@@ -217,10 +241,11 @@ def create_app(store: Store) -> FastAPI:
                 scores=json.dumps(vals),
             )
 
-        return await write(info, p, key, hashlib.sha256(b"decision").hexdigest(), fn, 200)
+        return await write(request, info, p, key, hashlib.sha256(b"decision").hexdigest(), fn, 200)
 
     @app.post("/api/missions/{name}/observations", status_code=201)
     async def observations(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
         info, p = principal(request, name, ("robot",))
         key = key_of(request)
         obs, h = await body_of(request, ObservationIn)
@@ -230,10 +255,11 @@ def create_app(store: Store) -> FastAPI:
             digest = state.observe(obs.site, obs.label)
             return Applied("observation", obs.site, obs.label, {}, digest)
 
-        return await write(info, p, key, h, fn, 201)
+        return await write(request, info, p, key, h, fn, 201)
 
     @app.post("/api/missions/{name}/reports", status_code=201)
     async def reports(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
         info, p = principal(request, name, ("scientist",))
         key = key_of(request)
         rep, h = await body_of(request, ReportIn)
@@ -258,7 +284,7 @@ def create_app(store: Store) -> FastAPI:
                 negative=rep.negative,
             )
 
-        return await write(info, p, key, h, fn, 201)
+        return await write(request, info, p, key, h, fn, 201)
 
     @app.get("/api/missions/{name}/sites")
     async def sites(name: str, request: Request) -> list[dict[str, Any]]:

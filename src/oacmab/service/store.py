@@ -1,26 +1,45 @@
 """The mission store: missions, tokens and the event log, and the served state kept in step.
 
-Every write goes through :meth:`Store.write`: under the mission's lock (a process lock, and the
-database lock of :mod:`.db`), it checks the Idempotency-Key, brings the cached state up to the
-last committed event (replaying any events it has not seen, e.g. after a restart or written by
-another process), applies the new event, and commits the event, the key's record and the
-mission's counters in one transaction. The cache is dropped whenever a transaction fails, so
-it never runs ahead of the log.
+Writes go through one **writer thread per mission** (:class:`_Writer`), which applies them one
+at a time in the order they reached it and commits them in groups (**group commit**): it takes
+every request waiting for the mission (at most :data:`MAX_BATCH`), opens one transaction, locks
+the mission's row (``SELECT ... FOR UPDATE``; ``BEGIN IMMEDIATE`` on SQLite), looks up their
+Idempotency-Keys in one query, brings the in-memory state up to the last committed event,
+applies the requests in order, inserts their events and key records in one statement each,
+updates the mission's counters and commits. Only then is any of them answered: a 2xx answer
+always names a committed event (``synchronous=FULL`` on SQLite: durable against power loss),
+and one fsync is shared by the whole group.
+
+Per-request isolation: a request that fails while being applied (a library error) gets its
+own error; the state is restored from a copy taken at the start of the group and the requests
+before it are applied again (deterministically, their digests are checked), so the others of
+the group are committed and answered as if it had not been sent. A key used with another body
+(:class:`Conflict`) or already answered is settled before anything is applied.
+
+The in-memory state is a cache of the log, never the only copy: under the row lock it is
+compared with the mission's committed counters (event count and the running digest ``chain``);
+events written by another process (or before a restart) are replayed, with every stored digest
+checked, and a state that does not match is rebuilt from the log. The cache is dropped whenever
+a transaction fails, so it never runs ahead of the log. There is no stored snapshot: a restart
+replays the mission's log once, on the first request (see ``benchmarks/service.py``).
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
+import os
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from concurrent.futures import Future
+from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Engine, func, select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import Engine, func, insert, select
 from sqlalchemy.orm import Session
 
 from ..errors import UserError
@@ -29,9 +48,22 @@ from .engine import MissionState
 from .mission import MissionSpec
 from .models import Event, Idempotency, Mission, Token
 
-__all__ = ["ROLES", "Applied", "Conflict", "Principal", "Store", "hash_token"]
+__all__ = [
+    "MAX_BATCH",
+    "ROLES",
+    "Applied",
+    "Conflict",
+    "DivergedError",
+    "Principal",
+    "Spans",
+    "Store",
+    "hash_token",
+]
 
 ROLES = ("robot", "scientist", "viewer")
+#: Most requests of one mission committed in one transaction.
+MAX_BATCH = 64
+Answer = tuple[int, dict[str, Any]]
 
 
 def hash_token(token: str) -> str:
@@ -77,6 +109,142 @@ class DivergedError(RuntimeError):
     """Replaying the stored events did not reproduce their stored digests."""
 
 
+class Spans:
+    """Optional timing spans: with ``OACMAB_SERVICE_SPANS=FILE`` the server appends one JSON
+    line per request (``"kind": "request"``, from the app) and per group commit (``"kind":
+    "batch"``) to FILE; ``benchmarks/service.py --profile`` summarises them. Off by default."""
+
+    def __init__(self, path: str | None) -> None:
+        self.enabled = bool(path)
+        self._fh = open(path, "a", buffering=1, encoding="utf-8") if path else None
+        self._lock = threading.Lock()
+        self.local = threading.local()
+
+    @classmethod
+    def from_env(cls) -> Spans:
+        return cls(os.environ.get("OACMAB_SERVICE_SPANS") or None)
+
+    def emit(self, record: dict[str, Any]) -> None:
+        if self._fh is not None:
+            line = json.dumps(record)
+            with self._lock:
+                self._fh.write(line + "\n")
+
+    def reduction_time(self) -> float:
+        """Seconds spent in the reducer by this thread so far (with spans on)."""
+        return float(getattr(self.local, "reduce", 0.0))
+
+
+SPANS = Spans.from_env()
+
+
+class _TimedReducer:
+    """The mission's reducer, timed (installed only with spans on)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (copy, pickle)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def reduce(self, mixture: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self.inner.reduce(mixture)
+        finally:
+            loc = SPANS.local
+            loc.reduce = getattr(loc, "reduce", 0.0) + time.perf_counter() - t0
+
+
+def _initial(spec: MissionSpec) -> MissionState:
+    state = MissionState.initial(spec)
+    if SPANS.enabled:
+        state.agent.reducer = _TimedReducer(state.agent.reducer)  # type: ignore[assignment]
+    return state
+
+
+@dataclass(eq=False)
+class _Job:
+    principal: Principal
+    key: str | None
+    request_hash: str
+    apply: Callable[[MissionState], Applied]
+    status: int
+    future: Future[Answer] = field(default_factory=Future)
+    submitted: float = field(default_factory=time.perf_counter)
+    started: bool = False
+
+
+@dataclass
+class _Done:
+    """A request applied in the current group (not committed yet)."""
+
+    index: int
+    job: _Job
+    applied: Applied
+    seq: int
+    body: dict[str, Any]
+
+
+class _Writer:
+    """The writer thread of one mission: group commits of the requests queued for it.
+
+    The order of application: the robot's requests (decisions, observations) before the
+    scientists' reports waiting at the same time, each kind in the order it arrived. A group of
+    reports stops early (what it applied is committed, the rest waits for the next group) when
+    a robot request arrives, so that a decision waits for at most one report, not a group.
+    """
+
+    def __init__(self, store: Store, info: MissionInfo) -> None:
+        self.store, self.info = store, info
+        self.robot: deque[_Job] = deque()
+        self.others: deque[_Job] = deque()
+        self.cond = threading.Condition()
+        self.closed = False
+        self.thread = threading.Thread(
+            target=self._run, name=f"oacmab-writer-{info.name}", daemon=True
+        )
+        self.thread.start()
+
+    def submit(self, job: _Job) -> None:
+        with self.cond:
+            if self.closed:
+                raise RuntimeError("the store is closed")
+            (self.robot if job.principal.role == "robot" else self.others).append(job)
+            self.cond.notify()
+
+    def urgent(self) -> bool:
+        """Whether a robot request is waiting."""
+        return bool(self.robot)
+
+    def close(self) -> None:
+        with self.cond:
+            self.closed = True
+            self.cond.notify()
+        self.thread.join(60)
+
+    def _run(self) -> None:
+        while True:
+            with self.cond:
+                while not self.robot and not self.others and not self.closed:
+                    self.cond.wait()
+                queue = self.robot or self.others
+                if not queue:
+                    return
+                batch = [queue.popleft() for _ in range(min(len(queue), MAX_BATCH))]
+            urgent = self.urgent if queue is self.others else None
+            # a request whose caller went away before it was first taken is not applied
+            batch = [j for j in batch if j.started or j.future.set_running_or_notify_cancel()]
+            for j in batch:
+                j.started = True
+            rest = self.store._group(self.info, batch, urgent) if batch else []
+            if rest:
+                with self.cond:
+                    self.others.extendleft(reversed(rest))
+
+
 class Store:
     """The service's view of one database (thread-safe)."""
 
@@ -88,11 +256,17 @@ class Store:
             migrate(self.engine)
         self._states: dict[int, MissionState] = {}
         self._locks: dict[int, threading.Lock] = {}
+        self._writers: dict[int, _Writer] = {}
         self._guard = threading.Lock()
         self._missions: dict[str, MissionInfo] = {}
         self._tokens: dict[str, Principal] = {}
 
     def close(self) -> None:
+        with self._guard:
+            writers = list(self._writers.values())
+            self._writers.clear()
+        for w in writers:
+            w.close()
         self.engine.dispose()
 
     # --------------------------------------------------------------- missions, tokens
@@ -153,6 +327,9 @@ class Store:
         return token
 
     def authenticate(self, token: str) -> Principal | None:
+        """The token's principal: one sha256 (tokens are random, 256 bits: no KDF needed) and,
+        the first time, one indexed lookup of the hash; known hashes are kept in memory (tokens
+        are never revoked or changed)."""
         h = hash_token(token)
         p = self._tokens.get(h)
         if p is None:
@@ -175,14 +352,23 @@ class Store:
             return self._locks.setdefault(mission_id, threading.Lock())
 
     def _catch_up(self, s: Session, m: Mission, spec: MissionSpec) -> MissionState:
+        """The cached state brought to the committed log (under the mission's locks)."""
         state = self._states.get(m.id)
-        if state is None or state.n_events > m.n_events:
-            state = MissionState.initial(spec)
+        if (
+            state is None
+            or state.n_events > m.n_events
+            or (state.n_events == m.n_events and state.chain != m.chain)
+        ):
+            state = _initial(spec)
             self._states[m.id] = state
         if state.n_events < m.n_events:
             rows = s.scalars(
                 select(Event)
-                .where(Event.mission_id == m.id, Event.seq > state.n_events)
+                .where(
+                    Event.mission_id == m.id,
+                    Event.seq > state.n_events,
+                    Event.seq <= m.n_events,
+                )
                 .order_by(Event.seq)
             ).all()
             for ev in rows:
@@ -190,6 +376,13 @@ class Store:
                 if digest != ev.digest or state.n_events != ev.seq:
                     self._states.pop(m.id, None)
                     raise DivergedError(f"event {ev.seq} of mission {m.name!r} does not replay")
+        if (state.n_events, state.n_decisions, state.chain) != (
+            m.n_events,
+            m.n_decisions,
+            m.chain,
+        ):
+            self._states.pop(m.id, None)
+            raise DivergedError(f"mission {m.name!r}: the log does not give its counters")
         return state
 
     def read(self, info: MissionInfo, fn: Callable[[MissionState], Any]) -> Any:
@@ -202,6 +395,29 @@ class Store:
                 self._states.pop(info.id, None)
                 raise
 
+    def _writer(self, info: MissionInfo) -> _Writer:
+        with self._guard:
+            w = self._writers.get(info.id)
+            if w is None:
+                w = self._writers[info.id] = _Writer(self, info)
+            return w
+
+    def submit(
+        self,
+        info: MissionInfo,
+        principal: Principal,
+        key: str | None,
+        request_hash: str,
+        apply: Callable[[MissionState], Applied],
+        status: int,
+    ) -> Future[Answer]:
+        """Queue one write for the mission's writer; the future gives (status, body) once the
+        group holding it is committed, or raises (:class:`Conflict`, a library error, a
+        database error)."""
+        job = _Job(principal, key, request_hash, apply, status)
+        self._writer(info).submit(job)
+        return job.future
+
     def write(
         self,
         info: MissionInfo,
@@ -210,76 +426,165 @@ class Store:
         request_hash: str,
         apply: Callable[[MissionState], Applied],
         status: int,
-    ) -> tuple[int, dict[str, Any]]:
+    ) -> Answer:
         """Apply one event, exactly once per Idempotency-Key; returns (status, body)."""
+        return self.submit(info, principal, key, request_hash, apply, status).result()
+
+    def _group(
+        self, info: MissionInfo, jobs: list[_Job], urgent: Callable[[], bool] | None = None
+    ) -> list[_Job]:
+        """Apply and commit ``jobs`` in one transaction, then settle their futures; returns
+        the jobs left for the next group (when ``urgent()`` said to stop early)."""
+        t0 = time.perf_counter()
         with self._lock(info.id):
             try:
-                return self._write(info, principal, key, request_hash, apply, status)
-            except Conflict:  # found before anything was applied: the state is intact
-                raise
-            except BaseException:
+                answers, spans = self._transaction(info, jobs, urgent)
+            except Exception as exc:  # nothing of the group is committed
                 self._states.pop(info.id, None)
-                raise
+                for j in jobs:
+                    j.future.set_exception(exc)
+                return []
+        t1 = time.perf_counter()
+        rest = []
+        for j, a in zip(jobs, answers, strict=True):
+            if a is None:
+                rest.append(j)
+            elif isinstance(a, BaseException):
+                j.future.set_exception(a)
+            else:
+                j.future.set_result(a)
+        if SPANS.enabled:
+            n = len(jobs) - len(rest)
+            spans["total"] = t1 - t0
+            spans["queued"] = [t0 - j.submitted for j in jobs]
+            SPANS.emit({"kind": "batch", "n": n, "left": len(rest), **spans})
+        return rest
 
-    def _write(
-        self,
-        info: MissionInfo,
-        principal: Principal,
-        key: str | None,
-        request_hash: str,
-        apply: Callable[[MissionState], Applied],
-        status: int,
-    ) -> tuple[int, dict[str, Any]]:
-        with Session(self.write_engine) as s, s.begin():
-            m = s.execute(
-                select(Mission).where(Mission.id == info.id).with_for_update()
-            ).scalar_one()
-            if key is not None:
-                old = s.execute(
-                    select(Idempotency).where(
-                        Idempotency.mission_id == info.id, Idempotency.key == key
+    def _restore(self, info: MissionInfo, backup: MissionState, done: list[_Done]) -> MissionState:
+        """The state before the group with the group's applied requests applied again."""
+        state = copy.deepcopy(backup)
+        self._states[info.id] = state
+        for d in done:
+            if d.job.apply(state).digest != d.applied.digest or state.n_events != d.seq:
+                raise DivergedError(f"mission {info.name!r}: a request did not apply again")
+        return state
+
+    def _transaction(
+        self, info: MissionInfo, jobs: list[_Job], urgent: Callable[[], bool] | None
+    ) -> tuple[list[Answer | Exception | None], dict[str, Any]]:
+        """The answers of ``jobs`` (None: not applied, left for the next group) and the
+        group's timing spans."""
+        spans: dict[str, Any] = {}
+        clock = time.perf_counter
+        t = clock()
+        out: list[Answer | Exception | None] = [None] * len(jobs)
+        done: list[_Done] = []
+        with Session(self.write_engine) as s:
+            with s.begin():
+                m = s.execute(
+                    select(Mission).where(Mission.id == info.id).with_for_update()
+                ).scalar_one()
+                spans["lock"], t = clock() - t, clock()
+                keys = {j.key for j in jobs if j.key is not None}
+                stored: dict[str, tuple[str, int, str]] = {}
+                if keys:
+                    rows = s.execute(
+                        select(
+                            Idempotency.key,
+                            Idempotency.request_hash,
+                            Idempotency.status,
+                            Idempotency.response,
+                        ).where(Idempotency.mission_id == info.id, Idempotency.key.in_(keys))
+                    ).all()
+                    stored = {r[0]: (r[1], int(r[2]), r[3]) for r in rows}
+                spans["idempotency"], t = clock() - t, clock()
+                todo: list[int] = []
+                for i, j in enumerate(jobs):  # keys answered before: settled, nothing applied
+                    if j.key is not None and j.key in stored:
+                        h, status, response = stored[j.key]
+                        same = h == j.request_hash
+                        out[i] = (status, json.loads(response)) if same else Conflict(j.key)
+                    else:
+                        todo.append(i)
+                if not todo:
+                    return out, spans
+                state = self._catch_up(s, m, info.spec)
+                spans["catch_up"], t = clock() - t, clock()
+                backup = copy.deepcopy(state)
+                spans["backup"], t = clock() - t, clock()
+                fresh: dict[str, tuple[str, Answer]] = {}  # keys applied in this group
+                apply_t: list[float] = []
+                reduce_t: list[float] = []
+                for i in todo:
+                    j = jobs[i]
+                    if done and urgent is not None and urgent():
+                        break  # out[i] stays None: this job and the later ones wait
+                    if j.key is not None and j.key in fresh:
+                        h, answer = fresh[j.key]
+                        out[i] = answer if h == j.request_hash else Conflict(j.key)
+                        continue
+                    r0 = SPANS.reduction_time()
+                    try:
+                        a = j.apply(state)
+                    except Exception as exc:  # this request only: the others go on
+                        out[i] = exc
+                        state = self._restore(info, backup, done)
+                        continue
+                    finally:
+                        apply_t.append(clock() - t)
+                        reduce_t.append(SPANS.reduction_time() - r0)
+                        t = clock()
+                    body = dict(a.body)
+                    body.setdefault("event_id", state.n_events)
+                    done.append(_Done(i, j, a, state.n_events, body))
+                    out[i] = (j.status, body)
+                    if j.key is not None:
+                        fresh[j.key] = (j.request_hash, (j.status, body))
+                spans["apply"], spans["reduce"] = apply_t, reduce_t
+                if done:
+                    now = time.time()
+                    s.execute(
+                        insert(Event),
+                        [
+                            {
+                                "mission_id": info.id,
+                                "seq": d.seq,
+                                "kind": d.applied.kind,
+                                "site": d.applied.site,
+                                "label": d.applied.label,
+                                "negative": d.applied.negative,
+                                "user": d.job.principal.user,
+                                "time": now,
+                                "step": d.applied.step,
+                                "scores": d.applied.scores,
+                                "gamma1": d.applied.gamma1,
+                                "digest": d.applied.digest,
+                            }
+                            for d in done
+                        ],
                     )
-                ).scalar_one_or_none()
-                if old is not None:
-                    if old.request_hash != request_hash:
-                        raise Conflict(key)
-                    return int(old.status), json.loads(old.response)
-            state = self._catch_up(s, m, info.spec)
-            out = apply(state)
-            body = dict(out.body)
-            body.setdefault("event_id", state.n_events)
-            s.add(
-                Event(
-                    mission_id=info.id,
-                    seq=state.n_events,
-                    kind=out.kind,
-                    site=out.site,
-                    label=out.label,
-                    negative=out.negative,
-                    user=principal.user,
-                    time=time.time(),
-                    step=out.step,
-                    scores=out.scores,
-                    gamma1=out.gamma1,
-                    digest=out.digest,
-                )
-            )
-            m.n_events, m.n_decisions, m.chain = state.n_events, state.n_decisions, state.chain
-            if key is not None:
-                s.add(
-                    Idempotency(
-                        mission_id=info.id,
-                        key=key,
-                        request_hash=request_hash,
-                        status=status,
-                        response=json.dumps(body),
+                    records = [
+                        {
+                            "mission_id": info.id,
+                            "key": d.job.key,
+                            "request_hash": d.job.request_hash,
+                            "status": d.job.status,
+                            "response": json.dumps(d.body),
+                        }
+                        for d in done
+                        if d.job.key is not None
+                    ]
+                    if records:
+                        s.execute(insert(Idempotency), records)
+                    m.n_events, m.n_decisions, m.chain = (
+                        state.n_events,
+                        state.n_decisions,
+                        state.chain,
                     )
-                )
-            try:
-                s.flush()
-            except IntegrityError as exc:  # pragma: no cover - the lock makes this impossible
-                raise DivergedError(f"concurrent write on mission {info.name!r}") from exc
-        return status, body
+                    s.flush()
+                spans["insert"], t = clock() - t, clock()
+            spans["commit"] = clock() - t
+        return out, spans
 
     # ---------------------------------------------------------------------- reading
     def events(self, info: MissionInfo, after: int = 0, limit: int = 10_000) -> list[Event]:
