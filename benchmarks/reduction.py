@@ -1,9 +1,11 @@
 """Benchmark: Runnalls' reduction 20 -> 10 mixands, the previous numpy loop vs the compiled one.
 
 Setting: the mission service's case: a site belief of 10 mixands doubled to 20 by a PSDA
-report, reduced back to 10, at d = 36 (K = 15, C = 3, F = 12) and d = 12. The mixtures are
-seeded random ones (weights Dirichlet(1), means 0.5 + N(0, 0.5^2), covariances random SPD
-with scales log-uniform in [0.01, 3]).
+report, reduced back to 10, at d = 36 (C = 3, F = 12) and d = 12 (C = 3, F = 4). Two kinds of
+seeded mixtures: ``psda``: beliefs grown from the prior N(0.5, 5 I) by PSDA updates (FP 0.2,
+labels from a hidden Theta ~ U(0, 1), 20 % uniformly wrong), reduced to 10 whenever above,
+then one more report (20 mixands); ``random``: weights Dirichlet(1), means
+0.5 + N(0, 0.5^2), covariances random SPD with scales log-uniform in [0.01, 3].
 
 Timed, on one thread, the CPU time of this thread (``time.thread_time``; the machine is shared,
 so the wall clock counts other processes too):
@@ -36,7 +38,7 @@ from functools import partial  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from oacmab import GaussianMixture, runnalls_reduce  # noqa: E402
+from oacmab import GaussianMixture, psda_update, runnalls_reduce  # noqa: E402
 from oacmab.reduction import runnalls_reduce_batch  # noqa: E402
 from oacmab.reduction._greedy import greedy_reduce, merge_moments  # noqa: E402
 
@@ -83,6 +85,30 @@ def make_mixture(rng: np.random.Generator, n: int, d: int) -> GaussianMixture:
     return GaussianMixture(weights, means, covs)
 
 
+def make_psda_mixture(rng: np.random.Generator, c: int, f: int) -> GaussianMixture:
+    """A belief of 10 mixands grown by PSDA updates, doubled to 20 by one more report."""
+    fp = 0.2
+    theta = rng.uniform(0.0, 1.0, (c, f))
+    while True:
+        belief = GaussianMixture.from_gaussian(np.full(c * f, 0.5), 5.0 * np.eye(c * f))
+        for _ in range(int(rng.integers(6, 25))):
+            x = rng.integers(0, 2, c).astype(float)
+            x[0] = 1.0
+            if rng.random() < fp:
+                label = int(rng.integers(f))
+            else:
+                logits = theta.T @ x
+                p = np.exp(logits - logits.max())
+                label = int(rng.choice(f, p=p / p.sum()))
+            belief, _ = psda_update(belief, x, label, fp)
+            if belief.n_components > N_OUT:
+                belief = runnalls_reduce(belief, N_OUT)
+        if belief.n_components == N_OUT:
+            belief, _ = psda_update(belief, x, label, fp)
+            if belief.n_components == N_IN:
+                return belief
+
+
 def each(
     reduce: Callable[[GaussianMixture, int], GaussianMixture], mixes: list[GaussianMixture]
 ) -> None:
@@ -108,29 +134,38 @@ def main() -> None:
     print(f"date: {time.strftime('%Y-%m-%d %H:%M:%S %Z')}")
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     rows = []
-    for d in (36, 12):
-        rng = np.random.default_rng(d)
-        mixes = [make_mixture(rng, N_IN, d) for _ in range(args.mixtures)]
-        batch = [mixes[b % len(mixes)] for b in range(BATCH)]
-        # warm-up (compilation, caches) and agreement
-        for mix in mixes:
-            old, new = old_runnalls_reduce(mix, N_OUT), runnalls_reduce(mix, N_OUT)
-            for a, b in ((old.weights, new.weights), (old.means, new.means), (old.covs, new.covs)):
-                np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12)
-        runnalls_reduce_batch(batch, N_OUT)
-        n = len(mixes)
-        t_old = cpu_ms(partial(each, old_runnalls_reduce, mixes), args.repeats, n)
-        t_new = cpu_ms(partial(each, runnalls_reduce, mixes), args.repeats, n)
-        t_bat = cpu_ms(partial(runnalls_reduce_batch, batch, N_OUT), args.repeats, BATCH)
-        rows.append((d, t_old, t_new, t_bat))
+    for kind in ("psda", "random"):
+        for c, f in ((3, 12), (3, 4)):
+            d = c * f
+            rng = np.random.default_rng(d)
+            if kind == "psda":
+                mixes = [make_psda_mixture(rng, c, f) for _ in range(args.mixtures)]
+            else:
+                mixes = [make_mixture(rng, N_IN, d) for _ in range(args.mixtures)]
+            batch = [mixes[b % len(mixes)] for b in range(BATCH)]
+            # warm-up (compilation, caches) and agreement
+            for mix in mixes:
+                old, new = old_runnalls_reduce(mix, N_OUT), runnalls_reduce(mix, N_OUT)
+                for a, b in (
+                    (old.weights, new.weights),
+                    (old.means, new.means),
+                    (old.covs, new.covs),
+                ):
+                    np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12)
+            runnalls_reduce_batch(batch, N_OUT)
+            n = len(mixes)
+            t_old = cpu_ms(partial(each, old_runnalls_reduce, mixes), args.repeats, n)
+            t_new = cpu_ms(partial(each, runnalls_reduce, mixes), args.repeats, n)
+            t_bat = cpu_ms(partial(runnalls_reduce_batch, batch, N_OUT), args.repeats, BATCH)
+            rows.append((kind, d, t_old, t_new, t_bat))
     print()
     print(f"Runnalls {N_IN} -> {N_OUT} mixands, CPU ms per mixture (median of {args.repeats})")
     print()
-    print("| d | numpy loop | compiled | ratio | batched (32/call) | ratio |")
-    print("|---:|---:|---:|---:|---:|---:|")
-    for d, t_old, t_new, t_bat in rows:
+    print("| mixtures | d | numpy loop | compiled | ratio | batched (32/call) | ratio |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for kind, d, t_old, t_new, t_bat in rows:
         print(
-            f"| {d} | {t_old:.2f} | {t_new:.3f} | {t_old / t_new:.1f}x | {t_bat:.3f} | "
+            f"| {kind} | {d} | {t_old:.2f} | {t_new:.3f} | {t_old / t_new:.1f}x | {t_bat:.3f} | "
             f"{t_old / t_bat:.1f}x |"
         )
 
