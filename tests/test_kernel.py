@@ -131,6 +131,9 @@ def test_triangular_solves_inverses_and_log_det(n: int, w: int) -> None:
     ld = np.zeros(n_lanes)
     ln.log_det(low, ld, w)
     np.testing.assert_allclose(ld[:w], np.linalg.slogdet(mats)[1], rtol=1e-13, atol=1e-12)
+    ldi = np.zeros(n_lanes)
+    ln.log_det_from_reciprocals(dinv, ldi, w)
+    np.testing.assert_allclose(ldi[:w], -np.linalg.slogdet(mats)[1], rtol=1e-13, atol=1e-12)
 
     vec = rng.normal(size=(w, n))
     y = np.zeros((n, n_lanes))
@@ -139,6 +142,32 @@ def test_triangular_solves_inverses_and_log_det(n: int, w: int) -> None:
     np.testing.assert_allclose(
         y[:, :w].T, np.einsum("bij,bj->bi", mats, vec), rtol=1e-13, atol=1e-13 * scale
     )
+
+
+def test_log_det_from_reciprocals_falls_back_to_a_sum_of_logs_out_of_range() -> None:
+    """The one log of a product must give the sum of logs where the product would under- or
+    overflow (or lose digits as a subnormal on the way), lane by lane, whatever the batch."""
+    rng = np.random.default_rng(11)
+    n, w = 12, 2 * VW + 3
+    n_lanes = _lanes(w)
+    logs = rng.uniform(-3.0, 3.0, size=(n, n_lanes))
+    logs[:, 1] = -60.0  # product 1e-313: subnormal
+    logs[:, 2] = 60.0  # product overflows
+    logs[:6, 3], logs[6:, 3] = -100.0, 100.0  # the running product leaves the range, ends at 1
+    logs[:, 4] = np.linspace(-700.0, 700.0, n)  # extreme single values
+    dinv = np.exp(logs)
+    out = np.zeros(n_lanes)
+    ln.log_det_from_reciprocals(dinv, out, w)
+    ref = 2.0 * np.log(dinv).sum(axis=0)
+    np.testing.assert_allclose(out[:w], ref[:w], rtol=1e-14, atol=1e-13)
+    for lane in range(5):
+        alone = np.zeros(_lanes(1))
+        ln.log_det_from_reciprocals(_to_lanes(dinv[:, lane : lane + 1].T, _lanes(1)), alone, 1)
+        assert alone[0] == out[lane]
+    nan = dinv.copy()
+    nan[3, 0] = np.nan
+    ln.log_det_from_reciprocals(nan, out, w)
+    assert np.isnan(out[0]) and np.all(np.isfinite(out[1:w]))
 
 
 def test_exp_is_within_one_ulp_of_numpy() -> None:

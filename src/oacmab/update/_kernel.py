@@ -203,13 +203,19 @@ def _load(
             rr[i] = v
             r[i, l] = v
             z[i, l] = m0[q, i] + v
+        # S0^-1 r, each entry summed over k = 0..n-1 in order; the loop over i inside runs
+        # along a row of the symmetric p0 (contiguous, vectorised).
+        acc = rr[n:]
+        for i in range(n):
+            acc[i] = 0.0
+        for k in range(n):
+            rk = rr[k]
+            for i in range(n):
+                acc[i] += p0[q, k, i] * rk
         quad = 0.0
         for i in range(n):
-            s = 0.0
-            for k in range(n):
-                s += p0[q, i, k] * rr[k]
-            pr[i, l] = s
-            quad += rr[i] * s
+            pr[i, l] = acc[i]
+            quad += rr[i] * acc[i]
         st[_QUAD, l] = quad
         st[_NEW, l] = 1.0
     else:
@@ -633,7 +639,7 @@ def _solve_modes(
     dinv = np.ones((n, n_lanes))
     busy = np.zeros(n_lanes, dtype=np.bool_)
     stalled = np.zeros(n_lanes, dtype=np.bool_)  # no acceptable step: stop
-    rr = np.zeros(n)  # scratch: one warm-start displacement
+    rr = np.zeros(2 * n)  # scratch: one warm-start displacement and S0^-1 times it
     loaded = np.zeros(n_lanes, dtype=np.int64)  # lanes given a new problem in this tick
     zs = np.zeros((n, VW))  # scratch lanes of the warm starts
     es = np.zeros((n, VW))
@@ -736,11 +742,7 @@ def _mode_terms(
     for c in range(0, w, VW):
         vstore(ok, c, vsplat(1.0))
     ln.hessian_cholesky(p0g, p, low, dinv, ok, w)
-    for l in range(w):
-        s = 0.0
-        for i in range(n):
-            s += np.log(dinv[i, l])
-        ldz[l] = 2.0 * s
+    ln.log_det_from_reciprocals(dinv, ldz, w)
     ln.tri_inverse(low, dinv, li, w)
     # tr(W Sz) = sum_i p_i Sz_ii - |Li p|^2, Sz = Li' Li
     for c in range(0, w, VW):

@@ -23,7 +23,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from .._validate import FloatArray
-from ._simd import VW, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
+from ._simd import VW, vfma, vfnma, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
 
 _JIT = {"cache": True, "error_model": "numpy"}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
@@ -163,24 +163,62 @@ def cholesky(
     """Lower Cholesky factors ``low`` (n, n, L) of ``a`` (n, n, L, lower triangle read) and
     the reciprocals ``dinv`` (n, L) of their diagonals. ``ok`` (L,) is set to 0.0 for a lane
     whose matrix is not positive definite (a pivot <= 0 or NaN; that lane's factor is then
-    garbage) and left as it was otherwise. ``low`` may be ``a`` (factorisation in place)."""
+    garbage) and left as it was otherwise. ``low`` may be ``a`` (factorisation in place).
+
+    Column by column (left-looking): the pivot ``a_jj - sum_k L_jk^2``, then the rows below
+    it two at a time, so that each ``L_jk`` loaded serves two rows. Every product is fused
+    with its subtraction (:func:`._simd.vfnma`: one rounding), over k = 0..j-1 in order."""
     n, n_lanes = a.shape[0], a.shape[2]
-    zero, one = vsplat(0.0), vsplat(1.0)
     for c in range(0, w, VW):
         for j in range(n):
-            for i in range(j, n):
-                acc = vload(a, (i * n + j) * n_lanes + c)
-                for k in range(j):
-                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
-                        low, (j * n + k) * n_lanes + c
-                    )
-                if i == j:
-                    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
-                    d = vsqrt(acc)
-                    vstore(low, (j * n + j) * n_lanes + c, d)
-                    vstore(dinv, j * n_lanes + c, one / d)
-                else:
-                    vstore(low, (i * n + j) * n_lanes + c, acc * vload(dinv, j * n_lanes + c))
+            acc = vload(a, (j * n + j) * n_lanes + c)
+            di = _pivot(low, dinv, ok, acc, j, n, n_lanes, c)
+            i = j + 1
+            while i + 1 < n:
+                a0 = vload(a, (i * n + j) * n_lanes + c)
+                a1 = vload(a, ((i + 1) * n + j) * n_lanes + c)
+                _two_rows(low, a0, a1, di, i, j, n, n_lanes, c)
+                i += 2
+            if i < n:
+                _one_row(low, vload(a, (i * n + j) * n_lanes + c), di, i, j, n, n_lanes, c)
+
+
+@njit(**_INLINE)
+def _pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """Pivot of column ``j``: ``acc - sum_k L_jk^2`` (k = 0..j-1), its square root into
+    ``low``, the reciprocal into ``dinv``, ``ok`` cleared where it is not > 0. Returns the
+    reciprocal."""
+    for k in range(j):
+        v = vload(low, (j * n + k) * n_lanes + c)
+        acc = vfnma(v, v, acc)
+    zero = vsplat(0.0)
+    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
+    d = vsqrt(acc)
+    vstore(low, (j * n + j) * n_lanes + c, d)
+    di = vsplat(1.0) / d
+    vstore(dinv, j * n_lanes + c, di)
+    return di
+
+
+@njit(**_INLINE)
+def _two_rows(low, a0, a1, di, i, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``L_ij`` and ``L_(i+1)j`` from their start values ``a0``, ``a1``:
+    ``(a - sum_k L_ik L_jk) / L_jj``, k = 0..j-1 in order."""
+    for k in range(j):
+        v = vload(low, (j * n + k) * n_lanes + c)
+        a0 = vfnma(vload(low, (i * n + k) * n_lanes + c), v, a0)
+        a1 = vfnma(vload(low, ((i + 1) * n + k) * n_lanes + c), v, a1)
+    vstore(low, (i * n + j) * n_lanes + c, a0 * di)
+    vstore(low, ((i + 1) * n + j) * n_lanes + c, a1 * di)
+
+
+@njit(**_INLINE)
+def _one_row(low, a0, di, i, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``L_ij`` alone, the same operations as one row of :func:`_two_rows`."""
+    for k in range(j):
+        v = vload(low, (j * n + k) * n_lanes + c)
+        a0 = vfnma(vload(low, (i * n + k) * n_lanes + c), v, a0)
+    vstore(low, (i * n + j) * n_lanes + c, a0 * di)
 
 
 @njit(**_JIT)
@@ -188,49 +226,44 @@ def hessian_cholesky(
     p0: FloatArray, p: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
     """:func:`cholesky` of the softmax-likelihood Hessian ``H = P0 + diag(p) - p p'`` per lane,
-    its entries formed on the fly (``(P0_ij - p_i p_j) + [i = j] p_i``, the operations of
-    forming ``H`` first). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be
-    ``p0``."""
+    its entries formed on the fly (``fl(P0_ij - p_i p_j)`` fused, plus ``p_i`` on the
+    diagonal). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be ``p0``."""
     n, n_lanes = p0.shape[0], p0.shape[2]
-    zero, one = vsplat(0.0), vsplat(1.0)
     for c in range(0, w, VW):
         for j in range(n):
             pj = vload(p, j * n_lanes + c)
-            for i in range(j, n):
-                pi = vload(p, i * n_lanes + c)
-                acc = vload(p0, (i * n + j) * n_lanes + c) - pi * pj
-                if i == j:
-                    acc = acc + pi
-                for k in range(j):
-                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
-                        low, (j * n + k) * n_lanes + c
-                    )
-                if i == j:
-                    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
-                    d = vsqrt(acc)
-                    vstore(low, (j * n + j) * n_lanes + c, d)
-                    vstore(dinv, j * n_lanes + c, one / d)
-                else:
-                    vstore(low, (i * n + j) * n_lanes + c, acc * vload(dinv, j * n_lanes + c))
+            acc = vfnma(pj, pj, vload(p0, (j * n + j) * n_lanes + c)) + pj
+            di = _pivot(low, dinv, ok, acc, j, n, n_lanes, c)
+            i = j + 1
+            while i + 1 < n:
+                a0 = vfnma(vload(p, i * n_lanes + c), pj, vload(p0, (i * n + j) * n_lanes + c))
+                a1 = vfnma(
+                    vload(p, (i + 1) * n_lanes + c), pj, vload(p0, ((i + 1) * n + j) * n_lanes + c)
+                )
+                _two_rows(low, a0, a1, di, i, j, n, n_lanes, c)
+                i += 2
+            if i < n:
+                a0 = vfnma(vload(p, i * n_lanes + c), pj, vload(p0, (i * n + j) * n_lanes + c))
+                _one_row(low, a0, di, i, j, n, n_lanes, c)
 
 
 @njit(**_JIT)
 def cho_solve(
     low: FloatArray, dinv: FloatArray, b: FloatArray, x: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
-    """``x = (L L')^-1 b`` per lane: forward then back substitution. b, x (n, L); ``x`` may
-    be ``b``."""
+    """``x = (L L')^-1 b`` per lane: forward then back substitution (fused multiply-adds).
+    b, x (n, L); ``x`` may be ``b``."""
     n, n_lanes = b.shape
     for c in range(0, w, VW):
         for i in range(n):
             acc = vload(b, i * n_lanes + c)
             for k in range(i):
-                acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(x, k * n_lanes + c)
+                acc = vfnma(vload(low, (i * n + k) * n_lanes + c), vload(x, k * n_lanes + c), acc)
             vstore(x, i * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
         for i in range(n - 1, -1, -1):
             acc = vload(x, i * n_lanes + c)
             for k in range(i + 1, n):
-                acc = acc - vload(low, (k * n + i) * n_lanes + c) * vload(x, k * n_lanes + c)
+                acc = vfnma(vload(low, (k * n + i) * n_lanes + c), vload(x, k * n_lanes + c), acc)
             vstore(x, i * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
 
 
@@ -246,8 +279,10 @@ def tri_inverse(
             for i in range(j + 1, n):
                 acc = vsplat(0.0)
                 for k in range(j, i):
-                    acc = acc - vload(low, (i * n + k) * n_lanes + c) * vload(
-                        out, (k * n + j) * n_lanes + c
+                    acc = vfnma(
+                        vload(low, (i * n + k) * n_lanes + c),
+                        vload(out, (k * n + j) * n_lanes + c),
+                        acc,
                     )
                 vstore(out, (i * n + j) * n_lanes + c, acc * vload(dinv, i * n_lanes + c))
 
@@ -262,8 +297,10 @@ def gram_lower(li: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no c
             for j in range(i + 1):
                 acc = vsplat(0.0)
                 for k in range(i, n):
-                    acc = acc + vload(li, (k * n + i) * n_lanes + c) * vload(
-                        li, (k * n + j) * n_lanes + c
+                    acc = vfma(
+                        vload(li, (k * n + i) * n_lanes + c),
+                        vload(li, (k * n + j) * n_lanes + c),
+                        acc,
                     )
                 vstore(out, (i * n + j) * n_lanes + c, acc)
                 vstore(out, (j * n + i) * n_lanes + c, acc)
@@ -289,6 +326,45 @@ def log_det(low: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cov
         out[l] = 2.0 * s
 
 
+#: Range in which a running product of pivots is exact enough to take one log of.
+_PROD_LOW, _PROD_HIGH = 1e-280, 1e280
+
+
+@njit(**_JIT)
+def log_det_from_reciprocals(
+    dinv: FloatArray, out: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``out = -2 sum_i log(1 / dinv_i) = 2 log prod_i dinv_i`` per lane: ``log det (L L')^-1``
+    from the reciprocals ``dinv`` (n, L) of a Cholesky factor's diagonal.
+
+    One log of the product (relative rounding error of the product below n ulps, so an
+    absolute error in the result below 2 n ulps) instead of n logs; a lane whose running
+    product leaves [1e-280, 1e280] (or is NaN) takes the sum of the n logs instead."""
+    n, n_lanes = dinv.shape
+    low, high = vsplat(_PROD_LOW), vsplat(_PROD_HIGH)
+    one = vsplat(1.0)
+    prod = out  # the product is kept in ``out`` until the log is taken
+    for c in range(0, w, VW):
+        acc = vload(dinv, c)
+        bad = where_lt(acc, low, one, vsplat(0.0))
+        bad = where_gt(acc, high, one, bad)
+        for i in range(1, n):
+            acc = acc * vload(dinv, i * n_lanes + c)
+            bad = where_lt(acc, low, one, bad)
+            bad = where_gt(acc, high, one, bad)
+        # NaN compares False everywhere: flagged through the sum of logs below
+        vstore(prod, c, where_gt(bad, vsplat(0.5), vsplat(np.nan), acc))
+    for l in range(w):
+        v = prod[l]
+        if v == v:
+            out[l] = 2.0 * np.log(v)
+        else:
+            s = 0.0
+            for i in range(n):
+                s += np.log(dinv[i, l])
+            out[l] = 2.0 * s
+
+
 @njit(**_JIT)
 def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # pragma: no cover
     """``y = A x`` per lane for a symmetric A (n, n, L) of which only the lower triangle is
@@ -298,9 +374,9 @@ def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # 
         for i in range(n):
             acc = vsplat(0.0)
             for k in range(i + 1):
-                acc = acc + vload(a, (i * n + k) * n_lanes + c) * vload(x, k * n_lanes + c)
+                acc = vfma(vload(a, (i * n + k) * n_lanes + c), vload(x, k * n_lanes + c), acc)
             for k in range(i + 1, n):
-                acc = acc + vload(a, (k * n + i) * n_lanes + c) * vload(x, k * n_lanes + c)
+                acc = vfma(vload(a, (k * n + i) * n_lanes + c), vload(x, k * n_lanes + c), acc)
             vstore(y, i * n_lanes + c, acc)
 
 
@@ -321,6 +397,7 @@ __all__ = [
     "lane_count",
     "lane_softmax",
     "log_det",
+    "log_det_from_reciprocals",
     "softmax",
     "sym_matvec",
     "tri_inverse",

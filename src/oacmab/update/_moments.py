@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from .._validate import FloatArray
@@ -24,6 +25,7 @@ def logit_moments_into(
     for c in range(n_ctx):
         if x[c] != 0.0:
             degenerate = False
+    t = np.empty(n)
     for u in range(n_mix):
         row = start + u
         for f in range(n):
@@ -31,15 +33,23 @@ def logit_moments_into(
             for c in range(n_ctx):
                 s += x[c] * means[u, c * n + f]
             m0[row, f] = s
+        # s0[f, g] = sum_a x_a t_a[g], t_a[g] = sum_c Sigma[aF+f, cF+g] x_c, both sums in
+        # order; the loops over g inside run along rows of Sigma (contiguous, vectorised).
         for f in range(n):
+            out = s0[row, f]
             for g in range(n):
-                s = 0.0
-                for a in range(n_ctx):
-                    t = 0.0
-                    for c in range(n_ctx):
-                        t += covs[u, a * n + f, c * n + g] * x[c]
-                    s += x[a] * t
-                s0[row, f, g] = s
+                out[g] = 0.0
+            for a in range(n_ctx):
+                for g in range(n):
+                    t[g] = 0.0
+                for c in range(n_ctx):
+                    xc = x[c]
+                    src = covs[u, a * n + f, c * n : c * n + n]
+                    for g in range(n):
+                        t[g] += src[g] * xc
+                xa = x[a]
+                for g in range(n):
+                    out[g] += xa * t[g]
         for f in range(n):
             for g in range(f):
                 v = 0.5 * (s0[row, f, g] + s0[row, g, f])

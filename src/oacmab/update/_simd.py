@@ -217,3 +217,37 @@ def _neg(a):  # type: ignore[no-untyped-def]
         # 0 - a differs from -a for a = 0 (sign of zero); -1 * a is the exact negation.
         return lambda a: _vmul(vsplat(-1.0), a)
     return None
+
+
+def _fma_typing(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``a * b + c`` lane-wise with one rounding (IEEE fused multiply-add)."""
+    if not (a == f64vec and b == f64vec and c == f64vec):
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module, ir.FunctionType(_VEC, [_VEC, _VEC, _VEC]), f"llvm.fma.v{VW}f64"
+        )
+        return builder.call(fn, [args[0], args[1], args[2]])
+
+    return f64vec(f64vec, f64vec, f64vec), codegen
+
+
+vfma: Any = intrinsic(_fma_typing)
+
+
+def _fnma_typing(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``c - a * b`` lane-wise with one rounding (fused negated multiply-add)."""
+    if not (a == f64vec and b == f64vec and c == f64vec):
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module, ir.FunctionType(_VEC, [_VEC, _VEC, _VEC]), f"llvm.fma.v{VW}f64"
+        )
+        return builder.call(fn, [builder.fneg(args[0]), args[1], args[2]])
+
+    return f64vec(f64vec, f64vec, f64vec), codegen
+
+
+vfnma: Any = intrinsic(_fnma_typing)

@@ -16,6 +16,7 @@ This equals the theta-space Laplace approximation (dimension ``d = C F``) to sol
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -189,17 +190,32 @@ def solve_outcomes(
     for mu, sig, x, m in zip(means, covs, xs, n_mix, strict=True):
         degenerate[start : start + m] = logit_moments_into(mu, sig, x, m0, s0, start)
         start += m
-    # problems ordered (arm, outcome, mixand): chains of one (arm, outcome) over its mixands
-    first = np.repeat(np.cumsum(n_mix) - n_mix, n_mix * n_labels)
-    within = np.concatenate([np.tile(np.arange(m), n_labels) for m in n_mix])
-    labels = np.concatenate([np.repeat(np.arange(n_labels), m) for m in n_mix])
-    prior_index = first + within
-    sol = solve_logits(m0, s0, degenerate, prior_index, labels, want_cov=False, warm=within > 0)
+    prior_index, labels, warm, flat = _outcome_problems(tuple(int(m) for m in n_mix), n_labels)
+    sol = solve_logits(m0, s0, degenerate, prior_index, labels, want_cov=False, warm=warm)
     log_c = np.empty((n_prior, n_labels))
     kl = np.empty((n_prior, n_labels))
-    log_c[prior_index, labels] = sol.log_evidence
-    kl[prior_index, labels] = sol.kl
+    log_c.ravel()[flat] = sol.log_evidence
+    kl.ravel()[flat] = sol.kl
     return log_c, kl
+
+
+@functools.lru_cache(maxsize=64)
+def _outcome_problems(
+    n_mix: tuple[int, ...], n_labels: int
+) -> tuple[IntArray, IntArray, np.ndarray, IntArray]:
+    """The problems of :func:`solve_outcomes` for beliefs of ``n_mix`` mixands, ordered (arm,
+    outcome, mixand): chains of one (arm, outcome) over its mixands. Returns prior_index,
+    labels, warm (B,) and the flat position ``prior_index * F + label`` of each in a (P, F)
+    table; cached (a bandit asks for the same shapes at every decision), so read-only."""
+    counts = np.array(n_mix, dtype=np.int64)
+    first = np.repeat(np.cumsum(counts) - counts, counts * n_labels)
+    within = np.concatenate([np.tile(np.arange(m, dtype=np.int64), n_labels) for m in n_mix])
+    labels = np.concatenate([np.repeat(np.arange(n_labels, dtype=np.int64), m) for m in n_mix])
+    prior_index = first + within
+    out = (prior_index, labels, within > 0, prior_index * n_labels + labels)
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def lift(
