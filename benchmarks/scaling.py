@@ -19,7 +19,8 @@
    shared libraries. The slopes are fitted by least squares in log-log, over the whole range
    and over the points at or above the base value (the asymptotic regime).
 2. **Sweep throughput** (agent-steps per second of wall time) against workers, through
-   ``oacmab.runner.run_sweep``: the local process executor (one worker runs in this process),
+   ``oacmab.runner.run_sweep``: the local process executor (``LocalExecutor(n)``, n spawned
+   worker processes; the sweep run in this process, as ``--workers 1`` does, for reference),
    and a real Dask cluster given by address, started here (``dask scheduler`` and one
    ``dask worker --nworkers 1 --nthreads 1`` process per worker, from this venv) and shut down
    afterwards. The sweep is the asymptotic study's scenario (K=5, C=3, F=4, aif/psda and
@@ -189,54 +190,97 @@ def problem(
     return [beliefs[i] for i in order], xs[order], pref
 
 
-def measure_decision(
-    beliefs: list[Any], xs: np.ndarray, pref: np.ndarray, budget_s: float, max_repeats: int = 50
-) -> tuple[list[float], list[float], int]:
-    """Thread CPU seconds and wall seconds of repeated decisions (after one warm-up), and the
-    tracemalloc peak bytes of one more. Repetitions: about ``budget_s`` of CPU time, 5 at least
-    and ``max_repeats`` at most."""
-    tic = time.thread_time()
-    expected_free_energy(beliefs, xs, pref)  # warm-up: compiled code, caches
-    first = max(time.thread_time() - tic, 1e-6)
-    repeats = max(5, min(max_repeats, math.ceil(budget_s / first)))
-    cpus, walls = [], []
-    for _ in range(repeats):
+def _time_calls(fn: Callable[[], Any], n: int, cpus: list[float], walls: list[float]) -> None:
+    """Append the thread CPU and wall seconds of ``n`` calls of ``fn``."""
+    for _ in range(n):
         wall, cpu = time.perf_counter(), time.thread_time()
-        expected_free_energy(beliefs, xs, pref)
+        fn()
         cpus.append(time.thread_time() - cpu)
         walls.append(time.perf_counter() - wall)
+
+
+def peak_bytes(fn: Callable[[], Any]) -> int:
+    """tracemalloc peak during one call of ``fn``, above what was traced before it."""
     tracemalloc.start()
     try:
         before = tracemalloc.get_traced_memory()[0]
         tracemalloc.reset_peak()
-        expected_free_energy(beliefs, xs, pref)
-        peak = tracemalloc.get_traced_memory()[1] - before
+        fn()
+        return int(tracemalloc.get_traced_memory()[1] - before)
     finally:
         tracemalloc.stop()
-    return cpus, walls, int(peak)
 
 
-def decision_point(axis: str, value: int, sizes: dict[str, int], budget_s: float, sites: int):
-    k, c, f, m = sizes["K"], sizes["C"], sizes["F"], sizes["M"]
-    beliefs, xs, pref = problem(k, c, f, m, sites=sites)
-    load = load_average()
-    cpus, walls, peak = measure_decision(beliefs, xs, pref, budget_s)
-    return DecisionPoint(
-        axis=axis,
-        value=value,
-        K=k,
-        C=c,
-        F=f,
-        M=m,
-        solves=k * m * f,
-        repeats=len(cpus),
-        cpu_ms_median=1e3 * statistics.median(cpus),
-        cpu_ms_min=1e3 * min(cpus),
-        wall_ms_median=1e3 * statistics.median(walls),
-        peak_bytes=peak,
-        load_before=load,
-        load_after=load_average(),
-    )
+def measure_points(
+    specs: Sequence[tuple[str, int, dict[str, int]]],
+    budget_s: float,
+    sites: int,
+    rounds: int = 5,
+    seed: int = 0,
+) -> tuple[list[DecisionPoint], list[float]]:
+    """Decision points ``(axis, value, sizes)``, timed in ``rounds`` interleaved rounds.
+
+    Every point is built and warmed up first (one call: compiled code, caches); then each round
+    times every point in a shuffled order, ``ceil(budget_s / rounds / first call)`` calls each
+    (at least one), so that a change of the machine's load hits all points alike rather than
+    one axis. Returns the points and the load average at the start of every round.
+    """
+    rng = np.random.default_rng(seed)
+    calls: list[Callable[[], Any]] = []
+    per_round: list[int] = []
+    for axis, value, sizes in specs:
+        tic = time.perf_counter()
+        beliefs, xs, pref = problem(sizes["K"], sizes["C"], sizes["F"], sizes["M"], sites=sites)
+        call = functools.partial(expected_free_energy, beliefs, xs, pref)
+        cpu = time.thread_time()
+        call()  # warm-up
+        first = max(time.thread_time() - cpu, 1e-6)
+        calls.append(call)
+        per_round.append(max(1, math.ceil(budget_s / rounds / first)))
+        print(
+            f"  built {axis}={value}: first call {1e3 * first:.2f} ms "
+            f"({time.perf_counter() - tic:.0f} s with the build)",
+            file=sys.stderr,
+            flush=True,
+        )
+    cpus: list[list[float]] = [[] for _ in specs]
+    walls: list[list[float]] = [[] for _ in specs]
+    loads = []
+    for r in range(rounds):
+        loads.append(load_average())
+        for i in rng.permutation(len(specs)):
+            _time_calls(calls[i], per_round[i], cpus[i], walls[i])
+        print(f"  round {r + 1}/{rounds} (load {loads[-1]:.2f})", file=sys.stderr, flush=True)
+    loads.append(load_average())
+    points = []
+    for (axis, value, sizes), fn, cpu_s, wall_s in zip(specs, calls, cpus, walls, strict=True):
+        k, c, f, m = sizes["K"], sizes["C"], sizes["F"], sizes["M"]
+        points.append(
+            DecisionPoint(
+                axis=axis,
+                value=value,
+                K=k,
+                C=c,
+                F=f,
+                M=m,
+                solves=k * m * f,
+                repeats=len(cpu_s),
+                cpu_ms_median=1e3 * statistics.median(cpu_s),
+                cpu_ms_min=1e3 * min(cpu_s),
+                wall_ms_median=1e3 * statistics.median(wall_s),
+                peak_bytes=peak_bytes(fn),
+                load_before=loads[0],
+                load_after=loads[-1],
+            )
+        )
+    return points, loads
+
+
+def decision_point(
+    axis: str, value: int, sizes: dict[str, int], budget_s: float, sites: int
+) -> DecisionPoint:
+    """One decision point measured on its own (``measure_points`` of one)."""
+    return measure_points([(axis, value, sizes)], budget_s, sites)[0][0]
 
 
 def decision_slopes(points: list[DecisionPoint]) -> dict[str, dict[str, float]]:
@@ -260,25 +304,15 @@ def decision_slopes(points: list[DecisionPoint]) -> dict[str, dict[str, float]]:
     return out
 
 
-def run_decisions(axes: dict[str, list[int]], budget_s: float, sites: int) -> list[DecisionPoint]:
-    points = []
+def run_decisions(
+    axes: dict[str, list[int]], budget_s: float, sites: int, rounds: int
+) -> tuple[list[DecisionPoint], list[float]]:
+    """Every point of ``axes`` (one size varied around :data:`BASE`), on one thread."""
     limiter, note = decision.thread_limiter()
     print(f"decision timings on one thread ({note})", file=sys.stderr)
+    specs = [(axis, v, {**BASE, axis: v}) for axis, values in axes.items() for v in values]
     with limiter:
-        for axis, values in axes.items():
-            for value in values:
-                sizes = {**BASE, axis: value}
-                tic = time.perf_counter()
-                point = decision_point(axis, value, sizes, budget_s, sites)
-                print(
-                    f"  {axis}={value}: {point.cpu_ms_median:.2f} ms CPU, "
-                    f"{point.peak_bytes / 1e6:.2f} MB ({time.perf_counter() - tic:.0f} s with "
-                    "the build)",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                points.append(point)
-    return points
+        return measure_points(specs, budget_s, sites, rounds)
 
 
 # ----------------------------------------------------------------------------- sweeps
@@ -420,23 +454,32 @@ class DaskCluster:
 
 
 def _warm_worker() -> bool:
-    """Run on a Dask worker: import the lockstep simulator (pickled by reference when the
-    benchmark is a module; by value, as cloudpickle does for ``__main__``, otherwise)."""
-    import importlib
-
-    importlib.import_module("oacmab.sim.lockstep")
-    importlib.import_module("oacmab.runner.batch")
+    """Run on every Dask worker once it is up: a tiny lockstep simulation (with reports), so
+    that the compiled kernels are loaded from numba's cache before the timed sweeps (cloudpickle
+    ships this function by value when the benchmark runs as ``__main__``)."""
+    warm_up()
     return True
+
+
+def warm_up() -> None:
+    """A tiny lockstep simulation of the sweep's scenario: imports and the compiled kernels."""
+    from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
+    from oacmab.sim.lockstep import simulate_batch
+
+    scenario = ScenarioSpec(n_sites=5, n_context=3, n_labels=4)
+    agents = [AgentSpec.parse(a) for a in SWEEP_AGENTS]
+    seeds = [np.random.SeedSequence(1, spawn_key=(0, r)) for r in range(2)]
+    simulate_batch(scenario, ChannelSpec(fp_rate=0.0), agents, 9, seeds)
 
 
 def sweep_point(
     name: str, make: Callable[[], Any], workers: int, runs: int, horizon: int, batch_size: int
 ) -> SweepPoint:
-    """One point: a one-step sweep of ``workers`` runs (the fixed cost: executor start-up,
-    connection, imports, the first task's round trip), then the timed sweep; ``make()`` gives a
-    fresh executor for each."""
+    """One point: a tiny sweep, one lockstep batch of 2 runs x T=8 per worker (the fixed cost:
+    executor start-up, process spawn, imports, compiled code loaded, a first round trip), then
+    the timed sweep; ``make()`` gives a fresh executor for each."""
     load = load_average()
-    fixed = timed_sweep(make(), workers, 1, 1)
+    fixed = timed_sweep(make(), 2 * workers, 8, 2)
     wall = timed_sweep(make(), runs, horizon, batch_size)
     steps = runs * horizon * len(SWEEP_AGENTS)
     point = SweepPoint(
@@ -463,13 +506,19 @@ def sweep_point(
 
 
 def run_sweeps(
-    workers: Sequence[int], runs: int, horizon: int, batch_size: int, dask: bool = True
+    workers: Sequence[int],
+    runs: int,
+    horizon: int,
+    batch_size: int,
+    dask: bool = True,
+    in_process: bool = True,
 ) -> tuple[list[SweepPoint], dict[str, Any]]:
-    """Local and Dask points, interleaved by worker count (a load change hits both alike)."""
-    from oacmab.runner import make_executor
+    """Local and Dask points, interleaved by worker count (a load change hits both alike);
+    first, for reference, the sweep in this process (what ``--workers 1`` does)."""
+    from oacmab.runner import InProcessExecutor, LocalExecutor, make_executor
 
     extra: dict[str, Any] = {}
-    timed_sweep(make_executor("local", workers=2), 2, 2, 1)  # fills numba's cache, imports
+    timed_sweep(LocalExecutor(2), 4, 8, 2)  # numba's cache filled, files in the page cache
     points: list[SweepPoint] = []
     with contextlib.ExitStack() as stack:
         cluster = None
@@ -477,15 +526,19 @@ def run_sweeps(
             log_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oacmab-dask-")))
             cluster = stack.enter_context(DaskCluster(log_dir))
             extra["dask_address"] = cluster.address
+        if in_process:
+            points.append(
+                sweep_point("in-process", InProcessExecutor, 1, runs, horizon, batch_size)
+            )
         for n in sorted(workers):
-            local = functools.partial(make_executor, "local", workers=n)
+            local = functools.partial(LocalExecutor, n)
             points.append(sweep_point("local", local, n, runs, horizon, batch_size))
             if cluster is not None:
                 while len(cluster.workers) < n:
                     cluster.add_worker()
                 remote = functools.partial(make_executor, "dask", scheduler=cluster.address)
                 points.append(sweep_point("dask", remote, n, runs, horizon, batch_size))
-    for name in ("local", "dask"):
+    for name in ("in-process", "local", "dask"):
         mine = [p for p in points if p.executor == name]
         if any(p.workers == 1 for p in mine):
             eff = efficiency({p.workers: p.steps_per_s for p in mine})
@@ -533,7 +586,8 @@ def sweep_table(points: list[SweepPoint]) -> str:
         "| agent-steps/s net of it | efficiency net | load before → after |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for p in sorted(points, key=lambda p: (p.executor != "local", p.workers)):
+    order = {"in-process": 0, "local": 1, "dask": 2}
+    for p in sorted(points, key=lambda p: (order.get(p.executor, 3), p.workers)):
         lines.append(
             f"| {p.executor} | {p.workers} | {p.wall_s:.1f} | {p.steps_per_s:,.0f} | "
             f"{p.efficiency:.2f} | {p.fixed_s:.1f} | {p.steps_per_s_net:,.0f} | "
@@ -618,11 +672,14 @@ def plot_sweeps(points: list[SweepPoint], path: Path) -> None:
 
     from oacmab.plots.figures import STYLE
 
-    colors = {"local": "tab:blue", "dask": "tab:orange"}
+    colors = {"local": "tab:blue", "dask": "tab:orange", "in-process": "0.3"}
     with mpl.rc_context(STYLE):
         fig = Figure(figsize=(8, 3.2), layout="constrained")
         FigureCanvasAgg(fig)
         ax_tp, ax_eff = fig.subplots(1, 2)
+        for p in points:
+            if p.executor == "in-process":
+                ax_tp.plot([1], [p.steps_per_s], "D", color="0.3", ms=4, label="in-process")
         for name in ("local", "dask"):
             mine = sorted((p for p in points if p.executor == name), key=lambda p: p.workers)
             if not mine:
@@ -677,23 +734,38 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", choices=("decision", "sweep"), default=None)
     parser.add_argument("--sites", type=int, default=None, help="distinct sites built (5)")
     parser.add_argument("--budget", type=float, default=None, help="CPU s per decision point")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds")
     parser.add_argument("--workers", default=None, help="worker counts, e.g. 1,2,3,4")
     parser.add_argument("--runs", type=int, default=None, help="runs of each sweep point (240)")
     parser.add_argument("--horizon", type=int, default=None, help="T of each sweep (500)")
     parser.add_argument("--batch-size", type=int, default=None, help="runs per batch (20)")
     parser.add_argument("--no-dask", action="store_true", help="local executor only")
+    parser.add_argument(
+        "--no-in-process", action="store_true", help="skip the in-process reference point"
+    )
     parser.add_argument("--json", type=Path, default=IMAGES / "scaling_results.json")
     parser.add_argument("--images", type=Path, default=IMAGES, help="where the figures go")
     args = parser.parse_args(argv)
     quick = args.quick
     sites = args.sites or (3 if quick else 5)
-    budget = args.budget or (0.3 if quick else 1.0)
+    budget = args.budget or (0.3 if quick else 1.5)
+    rounds = args.rounds
     workers = [int(w) for w in (args.workers or ("1,2" if quick else "1,2,3,4")).split(",")]
     runs = args.runs or (80 if quick else 240)
     horizon = args.horizon or (200 if quick else 500)
     batch = args.batch_size or (10 if quick else 20)
-    if sites < 1 or budget <= 0 or runs < 1 or horizon < 1 or batch < 1 or min(workers) < 1:
-        parser.error("--sites, --budget, --runs, --horizon, --batch-size, --workers must be > 0")
+    if (
+        sites < 1
+        or budget <= 0
+        or runs < 1
+        or horizon < 1
+        or batch < 1
+        or min(workers) < 1
+        or rounds < 1
+    ):
+        parser.error(
+            "--sites, --budget, --rounds, --runs, --horizon, --batch-size, --workers must be > 0"
+        )
 
     started = _dt.datetime.now(_dt.UTC)
     result: dict[str, Any] = {
@@ -709,11 +781,13 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {result['load_start'][0]:.2f} at the start)\n"
     ]
     if args.only in (None, "decision"):
-        points = run_decisions(QUICK_AXES if quick else AXES, budget, sites)
+        points, round_loads = run_decisions(QUICK_AXES if quick else AXES, budget, sites, rounds)
         slopes = decision_slopes(points)
         result["decision"] = {
             "base": BASE,
             "sites_built": sites,
+            "rounds": rounds,
+            "load_per_round": round_loads,
             "points": [asdict(p) for p in points],
             "slopes": slopes,
             "expected_time": EXPECTED_TIME,
@@ -726,7 +800,9 @@ def main(argv: list[str] | None = None) -> int:
             "",
         ]
     if args.only in (None, "sweep"):
-        spoints, extra = run_sweeps(workers, runs, horizon, batch, dask=not args.no_dask)
+        spoints, extra = run_sweeps(
+            workers, runs, horizon, batch, dask=not args.no_dask, in_process=not args.no_in_process
+        )
         result["sweep"] = {"points": [asdict(p) for p in spoints], **extra}
         plot_sweeps(spoints, args.images / "scaling_sweep.png")
         out += [
@@ -734,10 +810,12 @@ def main(argv: list[str] | None = None) -> int:
             f"batches of {batch})\n",
             sweep_table(spoints),
             "",
-            "Fixed cost: the wall time of a one-step sweep of as many runs as workers, measured "
-            "just before each point (executor start-up, imports, connection, a first round "
-            "trip); 'net' subtracts it from the point's wall time. The Dask workers are started "
-            "(and warmed up) outside the timed sweeps; local workers are spawned by each sweep.",
+            "Fixed cost: the wall time of a tiny sweep (one lockstep batch of 2 runs x T=8 per "
+            "worker) measured just before each point (executor start-up, process spawn, imports, "
+            "compiled code loaded, connection, a first round trip); 'net' subtracts it from the "
+            "point's wall time. The Dask workers are started and warmed up outside the timed "
+            "sweeps; local workers are spawned by each sweep. 'in-process': the sweep in this "
+            "process (what --workers 1 does), simulation and writes in turn.",
             "",
         ]
     result["load_end"] = list(os.getloadavg())
