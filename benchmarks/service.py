@@ -115,7 +115,7 @@ def cpu_seconds(pid: int) -> float:
 class Bench:
     """One server on one database, with the clients of every phase."""
 
-    def __init__(self, url: str, spans: Path | None) -> None:
+    def __init__(self, url: str, spans: Path | None, serve_args: tuple[str, ...] = ()) -> None:
         store = Store(url)
         store.create_mission(parse_mission(mission()))
         self.sci = store.create_token("bench", "scientist", "bench")
@@ -125,8 +125,9 @@ class Bench:
         env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
         if spans is not None:
             env["OACMAB_SERVICE_SPANS"] = str(spans)
+        cmd = [sys.executable, "-m", "oacmab.service", "serve", "--db", url, "--port", str(port)]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "oacmab.service", "serve", "--db", url, "--port", str(port)],
+            [*cmd, *serve_args],
             env=env,
             stdout=subprocess.DEVNULL,
         )
@@ -262,10 +263,14 @@ def summarise_spans(path: Path, label: str) -> None:
 
 
 def measure(
-    name: str, url: str, args: argparse.Namespace, spans_dir: Path | None
+    name: str,
+    url: str,
+    args: argparse.Namespace,
+    spans_dir: Path | None,
+    serve_args: tuple[str, ...] = (),
 ) -> list[dict[str, object]]:
-    spans = spans_dir / f"{name}.jsonl" if spans_dir is not None else None
-    bench = Bench(url, spans)
+    spans = spans_dir / f"{len(list(spans_dir.iterdir()))}.jsonl" if spans_dir else None
+    bench = Bench(url, spans, serve_args)
     rows: list[dict[str, object]] = []
     try:
         bench.warm_up()
@@ -314,6 +319,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pg", help="an empty PostgreSQL database URL (default: a throwaway cluster)")
     ap.add_argument("--no-pg", action="store_true", help="SQLite only")
+    ap.add_argument(
+        "--sqlite-normal",
+        action="store_true",
+        help="also SQLite with --sqlite-synchronous normal (not durable against power loss)",
+    )
     ap.add_argument("--clients", type=lambda s: [int(x) for x in s.split(",")], default=[4, 16])
     ap.add_argument("--reports", type=int, default=800, help="reports per repetition")
     ap.add_argument("--decisions", type=int, default=200, help="decisions per repetition")
@@ -331,6 +341,10 @@ def main() -> None:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
         spans_dir = tmp if args.profile else None
         rows += measure("SQLite", f"sqlite:///{tmp / 'bench.db'}", args, spans_dir)
+        if args.sqlite_normal:
+            normal = ("--sqlite-synchronous", "normal")
+            url = f"sqlite:///{tmp / 'normal.db'}"
+            rows += measure("SQLite, synchronous=NORMAL", url, args, spans_dir, normal)
         if not args.no_pg:
             pg = args.pg or stack.enter_context(throwaway_postgres())
             rows += measure("PostgreSQL", pg, args, spans_dir)

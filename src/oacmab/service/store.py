@@ -39,7 +39,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Engine, func, insert, select
+from sqlalchemy import Connection, Engine, Select, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from ..errors import UserError
@@ -107,6 +107,24 @@ class Conflict(Exception):
 
 class DivergedError(RuntimeError):
     """Replaying the stored events did not reproduce their stored digests."""
+
+
+#: The columns of an event that replaying it needs.
+_REPLAYED = (
+    Event.seq,
+    Event.kind,
+    Event.site,
+    Event.label,
+    Event.negative,
+    Event.user,
+    Event.digest,
+)
+
+
+def _counters(mission_id: int) -> Select[int, int, str]:
+    return select(Mission.n_events, Mission.n_decisions, Mission.chain).where(
+        Mission.id == mission_id
+    )
 
 
 class Spans:
@@ -351,46 +369,46 @@ class Store:
         with self._guard:
             return self._locks.setdefault(mission_id, threading.Lock())
 
-    def _catch_up(self, s: Session, m: Mission, spec: MissionSpec) -> MissionState:
-        """The cached state brought to the committed log (under the mission's locks)."""
-        state = self._states.get(m.id)
+    def _catch_up(
+        self, conn: Connection, info: MissionInfo, counters: tuple[int, int, str]
+    ) -> MissionState:
+        """The cached state brought to the committed log whose counters (events, decisions,
+        chain) are ``counters`` (under the mission's locks)."""
+        n_events = counters[0]
+        state = self._states.get(info.id)
         if (
             state is None
-            or state.n_events > m.n_events
-            or (state.n_events == m.n_events and state.chain != m.chain)
+            or state.n_events > n_events
+            or (state.n_events == n_events and state.chain != counters[2])
         ):
-            state = _initial(spec)
-            self._states[m.id] = state
-        if state.n_events < m.n_events:
-            rows = s.scalars(
-                select(Event)
+            state = _initial(info.spec)
+            self._states[info.id] = state
+        if state.n_events < n_events:
+            rows = conn.execute(
+                select(*_REPLAYED)
                 .where(
-                    Event.mission_id == m.id,
+                    Event.mission_id == info.id,
                     Event.seq > state.n_events,
-                    Event.seq <= m.n_events,
+                    Event.seq <= n_events,
                 )
                 .order_by(Event.seq)
             ).all()
-            for ev in rows:
-                _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative, ev.user)
-                if digest != ev.digest or state.n_events != ev.seq:
-                    self._states.pop(m.id, None)
-                    raise DivergedError(f"event {ev.seq} of mission {m.name!r} does not replay")
-        if (state.n_events, state.n_decisions, state.chain) != (
-            m.n_events,
-            m.n_decisions,
-            m.chain,
-        ):
-            self._states.pop(m.id, None)
-            raise DivergedError(f"mission {m.name!r}: the log does not give its counters")
+            for seq, kind, site, label, negative, user, stored in rows:
+                _, digest = state.apply(kind, site, label, negative, user)
+                if digest != stored or state.n_events != seq:
+                    self._states.pop(info.id, None)
+                    raise DivergedError(f"event {seq} of mission {info.name!r} does not replay")
+        if (state.n_events, state.n_decisions, state.chain) != counters:
+            self._states.pop(info.id, None)
+            raise DivergedError(f"mission {info.name!r}: the log does not give its counters")
         return state
 
     def read(self, info: MissionInfo, fn: Callable[[MissionState], Any]) -> Any:
         """``fn(state)`` on the state after the last committed event (under the lock)."""
-        with self._lock(info.id), Session(self.engine) as s:
-            m = s.get_one(Mission, info.id)
+        with self._lock(info.id), self.engine.connect() as conn:
+            counters = conn.execute(_counters(info.id)).one()
             try:
-                return fn(self._catch_up(s, m, info.spec))
+                return fn(self._catch_up(conn, info, tuple(counters)))
             except BaseException:
                 self._states.pop(info.id, None)
                 raise
@@ -479,16 +497,14 @@ class Store:
         t = clock()
         out: list[Answer | Exception | None] = [None] * len(jobs)
         done: list[_Done] = []
-        with Session(self.write_engine) as s:
-            with s.begin():
-                m = s.execute(
-                    select(Mission).where(Mission.id == info.id).with_for_update()
-                ).scalar_one()
+        with self.write_engine.connect() as conn:
+            with conn.begin():
+                counters = conn.execute(_counters(info.id).with_for_update()).one()
                 spans["lock"], t = clock() - t, clock()
                 keys = {j.key for j in jobs if j.key is not None}
                 stored: dict[str, tuple[str, int, str]] = {}
                 if keys:
-                    rows = s.execute(
+                    rows = conn.execute(
                         select(
                             Idempotency.key,
                             Idempotency.request_hash,
@@ -508,7 +524,7 @@ class Store:
                         todo.append(i)
                 if not todo:
                     return out, spans
-                state = self._catch_up(s, m, info.spec)
+                state = self._catch_up(conn, info, tuple(counters))
                 spans["catch_up"], t = clock() - t, clock()
                 backup = copy.deepcopy(state)
                 spans["backup"], t = clock() - t, clock()
@@ -543,7 +559,7 @@ class Store:
                 spans["apply"], spans["reduce"] = apply_t, reduce_t
                 if done:
                     now = time.time()
-                    s.execute(
+                    conn.execute(
                         insert(Event),
                         [
                             {
@@ -575,13 +591,16 @@ class Store:
                         if d.job.key is not None
                     ]
                     if records:
-                        s.execute(insert(Idempotency), records)
-                    m.n_events, m.n_decisions, m.chain = (
-                        state.n_events,
-                        state.n_decisions,
-                        state.chain,
+                        conn.execute(insert(Idempotency), records)
+                    conn.execute(
+                        update(Mission)
+                        .where(Mission.id == info.id)
+                        .values(
+                            n_events=state.n_events,
+                            n_decisions=state.n_decisions,
+                            chain=state.chain,
+                        )
                     )
-                    s.flush()
                 spans["insert"], t = clock() - t, clock()
             spans["commit"] = clock() - t
         return out, spans
