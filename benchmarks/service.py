@@ -40,12 +40,13 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import httpx
 import numpy as np
 
 from oacmab.service.mission import parse_mission
+from oacmab.service.replay import replay
 from oacmab.service.store import Store
 
 K, C, F = 15, 3, 12
@@ -312,6 +313,15 @@ def measure(
             )
     finally:
         bench.close()
+    # what a restart costs: the first request replays the whole log (no stored snapshot)
+    store = Store(url, create=False)
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = replay(store, "bench")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    store.close()
+    assert result.ok, result.message
+    for row in rows:
+        row["replay"] = (result.n_events, wall, cpu)
     return rows
 
 
@@ -365,6 +375,13 @@ def main() -> None:
             f"| {r['backend']} | {r['clients']} | {r['reports_per_s']:.0f} | "
             f"{r['cpu_ms_per_report']:.1f} | {r['decision_p50_ms']:.1f} | "
             f"{r['decision_p99_ms']:.1f} | {r['loaded_p50_ms']:.0f} / {r['loaded_p99_ms']:.0f} |"
+        )
+    print()
+    for r in rows[:: len(args.clients)]:
+        n, wall, cpu = cast(tuple[int, float, float], r["replay"])
+        print(
+            f"{r['backend']}: replaying the log of {n} events (what a restart costs, once) "
+            f"took {wall:.1f} s ({cpu:.1f} s CPU); `oacmab mission replay` agrees"
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"date": date, "rows": rows}, indent=1))

@@ -226,3 +226,19 @@ def test_two_server_processes_and_a_restart(mission: Mission, tmp_path: Path) ->
     finally:
         a.stop()
         b.stop()
+
+
+def test_sqlite_synchronous_is_full_unless_asked(tmp_path: Path) -> None:
+    """FULL by default (durable against power loss); NORMAL only when asked; a bad value
+    names the option."""
+    from oacmab.errors import UserError
+    from oacmab.service.db import make_engine
+
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    for asked, want in ((None, 2), ("normal", 1), ("full", 2)):
+        engine = make_engine(url) if asked is None else make_engine(url, asked)
+        with engine.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA synchronous").scalar() == want
+        engine.dispose()
+    with pytest.raises(UserError, match="--sqlite-synchronous must be one of full, normal"):
+        make_engine(url, "off")

@@ -55,7 +55,7 @@ _SERVE_MODULES = {
 }
 
 
-def _store(url: str, create: bool = False) -> Any:
+def _store(url: str, create: bool = False, sqlite_synchronous: str = "full") -> Any:
     from sqlalchemy.engine import make_url
 
     from .db import check_url, schema_revision
@@ -65,7 +65,7 @@ def _store(url: str, create: bool = False) -> Any:
     if not create and u.get_backend_name() == "sqlite" and not Path(str(u.database)).exists():
         raise UserError(f"--db {url}: no such file (run `oacmab mission create` first)")
 
-    store = Store(url, create=create)
+    store = Store(url, create=create, sqlite_synchronous=sqlite_synchronous)
     if not create and schema_revision(store.engine) is None:
         raise UserError(f"--db {url}: no mission database there (run `oacmab mission create`)")
     return store
@@ -183,7 +183,7 @@ def _serve(args: argparse.Namespace) -> int:
         pass
     from .engine import warm_up
 
-    store = _store(args.db, create=True)
+    store = _store(args.db, create=True, sqlite_synchronous=args.sqlite_synchronous)
     warm_up()
     print(f"serving {args.db} on http://{args.host}:{args.port}/", flush=True)
     uvicorn.run(create_app(store), host=args.host, port=args.port, log_level=args.log_level)
@@ -238,6 +238,14 @@ def register(sub: Any) -> None:
     p.add_argument("--db", required=True, help=_DB_HELP)
     p.add_argument("--host", default="127.0.0.1", help="default 127.0.0.1 (this machine only)")
     p.add_argument("--port", type=int, default=8000)
+    p.add_argument(
+        "--sqlite-synchronous",
+        default="full",
+        choices=["full", "normal"],
+        help="SQLite only: full (default) makes every answered write durable against a power "
+        "loss; normal (WAL) only against a crash of the server process, saving an fsync per "
+        "commit",
+    )
     p.add_argument(
         "--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"]
     )

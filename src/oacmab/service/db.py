@@ -3,7 +3,11 @@
 Writes on one mission are applied one at a time: the writing transaction locks the mission's
 row (``SELECT ... FOR UPDATE`` on PostgreSQL); SQLite has no row locks, so a writing
 transaction there starts with ``BEGIN IMMEDIATE`` (one writer for the whole file, readers
-unaffected in WAL mode). ``synchronous=FULL``: a committed event survives a power loss.
+unaffected in WAL mode). ``synchronous=FULL`` (the default): a committed event survives a
+power loss. ``oacmab serve --sqlite-synchronous normal`` (an explicit choice, never the
+default): in WAL mode a commit is then durable against a crash of the process (SIGKILL) but
+not of the machine: the last commits before a power loss or kernel crash may be lost, though
+the database stays consistent; it saves the fsync of every commit.
 """
 
 from __future__ import annotations
@@ -21,7 +25,17 @@ from sqlalchemy.exc import ArgumentError, OperationalError
 
 from ..errors import StorageError, UserError
 
-__all__ = ["check_url", "head_revision", "make_engine", "migrate", "schema_revision"]
+__all__ = [
+    "SQLITE_SYNCHRONOUS",
+    "check_url",
+    "head_revision",
+    "make_engine",
+    "migrate",
+    "schema_revision",
+]
+
+#: The allowed values of SQLite's ``synchronous`` (``full`` is the default).
+SQLITE_SYNCHRONOUS = ("full", "normal")
 
 
 def check_url(url: str) -> str:
@@ -42,10 +56,17 @@ def check_url(url: str) -> str:
     return url
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, sqlite_synchronous: str = "full") -> Engine:
     """An engine for ``url``; connections started with ``immediate=True`` execution option
-    take SQLite's write lock at BEGIN."""
+    take SQLite's write lock at BEGIN. ``sqlite_synchronous``: ``full`` (durable against power
+    loss) or ``normal`` (WAL: durable against a process crash only); ignored for PostgreSQL."""
     check_url(url)
+    if sqlite_synchronous not in SQLITE_SYNCHRONOUS:
+        raise UserError(
+            f"--sqlite-synchronous must be one of {', '.join(SQLITE_SYNCHRONOUS)}, "
+            f"got {sqlite_synchronous!r}"
+        )
+    sync = sqlite_synchronous.upper()
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
         engine = create_engine(
@@ -57,7 +78,7 @@ def make_engine(url: str) -> Engine:
             dbapi_conn.isolation_level = None  # we emit BEGIN ourselves
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
-            cur.execute("PRAGMA synchronous=FULL")
+            cur.execute(f"PRAGMA synchronous={sync}")
             cur.execute("PRAGMA busy_timeout=60000")
             cur.execute("PRAGMA foreign_keys=ON")
             cur.close()

@@ -266,9 +266,9 @@ class _Writer:
 class Store:
     """The service's view of one database (thread-safe)."""
 
-    def __init__(self, url: str, *, create: bool = True) -> None:
+    def __init__(self, url: str, *, create: bool = True, sqlite_synchronous: str = "full") -> None:
         self.url = url
-        self.engine: Engine = make_engine(url)
+        self.engine: Engine = make_engine(url, sqlite_synchronous)
         self.write_engine = self.engine.execution_options(immediate=True)
         if create:
             migrate(self.engine)
