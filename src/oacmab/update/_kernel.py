@@ -33,7 +33,7 @@ from numba import njit
 
 from .._validate import FloatArray, IntArray
 from . import _lanes as ln
-from ._simd import VW, vabs, vload, vsplat, vstore, where_gt
+from ._simd import VW, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
 from .result import LaplaceStatus
 
 # Sufficient-decrease constant of the Armijo test. It must be < 1/2 to let Newton take full
@@ -59,8 +59,8 @@ _HESSIAN_NOT_PD = int(LaplaceStatus.HESSIAN_NOT_PD)
 
 # Rows of the Newton lane state. vec (_N_VEC, n, L): vectors per lane; st (_N_ST, L): scalars
 # per lane; cnt (_N_CNT, L): integers per lane.
-_Z, _R, _PR, _E, _ZN, _EN, _GRAD, _DELTA, _U, _P, _EF = range(11)
-_N_VEC = 11
+_Z, _R, _PR, _E, _ZN, _EN, _GRAD, _DELTA, _U, _P = range(10)
+_N_VEC = 10
 (_TOT, _LSE, _G0, _QUAD, _DEC, _STEP, _DPR, _DU, _TOTN, _LSEN, _GN, _SLACK, _T, _PREV,
  _ZMAX, _OK, _TAKE, _NEW) = range(18)  # fmt: skip
 _N_ST = 18
@@ -69,10 +69,13 @@ _N_CNT = 4
 
 _JIT = {"cache": True, "error_model": "numpy"}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
+# Helpers that allocate nothing run without Numba's runtime (see ._lanes): no reference
+# counting of their array arguments at each call.
+_FLAT = {"cache": True, "error_model": "numpy", "_nrt": False}
 
 
 # --------------------------------------------------------------------------- 1. priors
-@njit(**_JIT)
+@njit(**_FLAT)
 def _identity(out: FloatArray) -> None:  # pragma: no cover - compiled
     n = out.shape[0]
     for i in range(n):
@@ -188,41 +191,38 @@ def _load(
     n = m0.shape[1]
     q = prior_index[b]
     f = labels[b]
-    z, r, pr, ef = vec[_Z], vec[_R], vec[_PR], vec[_EF]
+    # No views (vec[_Z] etc.) in per-lane code: each one costs a reference-count round trip.
     cnt[_PROB, l] = b
     cnt[_LAB, l] = f
     cnt[_IT, l] = 0
     cnt[_ROUND, l] = 0
     st[_PREV, l] = 0.0
-    for i in range(n):
-        ef[i, l] = 1.0 if i == f else 0.0
     if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
         qs = prior_index[b - 1]
         for i in range(n):
             v = z_out[b - 1, i] - m0[qs, i]
-            rr[i] = v
-            r[i, l] = v
-            z[i, l] = m0[q, i] + v
+            rr[0, i] = v
+            vec[_R, i, l] = v
+            vec[_Z, i, l] = m0[q, i] + v
         # S0^-1 r, each entry summed over k = 0..n-1 in order; the loop over i inside runs
         # along a row of the symmetric p0 (contiguous, vectorised).
-        acc = rr[n:]
         for i in range(n):
-            acc[i] = 0.0
+            rr[1, i] = 0.0
         for k in range(n):
-            rk = rr[k]
+            rk = rr[0, k]
             for i in range(n):
-                acc[i] += p0[q, k, i] * rk
+                rr[1, i] += p0[q, k, i] * rk
         quad = 0.0
         for i in range(n):
-            pr[i, l] = acc[i]
-            quad += rr[i] * acc[i]
+            vec[_PR, i, l] = rr[1, i]
+            quad += rr[0, i] * rr[1, i]
         st[_QUAD, l] = quad
         st[_NEW, l] = 1.0
     else:
         _cold(l, q, f, m0, e0, tl0, st, vec)
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _copy_precisions(
     loaded: IntArray,
     n_loaded: int,
@@ -253,12 +253,11 @@ def _cold(
     vec: FloatArray,
 ) -> None:  # pragma: no cover - compiled
     """Lane ``l`` at the cold start ``z = m0`` of prior ``q`` (softmax precomputed)."""
-    z, r, pr, e = vec[_Z], vec[_R], vec[_PR], vec[_E]
     for i in range(m0.shape[1]):
-        z[i, l] = m0[q, i]
-        r[i, l] = 0.0
-        pr[i, l] = 0.0
-        e[i, l] = e0[q, i]
+        vec[_Z, i, l] = m0[q, i]
+        vec[_R, i, l] = 0.0
+        vec[_PR, i, l] = 0.0
+        vec[_E, i, l] = e0[q, i]
     st[_TOT, l] = tl0[q, 0]
     st[_LSE, l] = tl0[q, 1]
     st[_G0, l] = tl0[q, 1] - m0[q, f]
@@ -266,7 +265,7 @@ def _cold(
     st[_NEW, l] = 0.0
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _start_warm(
     st: FloatArray,
     vec: FloatArray,
@@ -278,14 +277,15 @@ def _start_warm(
     zs: FloatArray,
     es: FloatArray,
     ts: FloatArray,
+    lanes: IntArray,
     w: int,
 ) -> None:  # pragma: no cover - compiled
     """Finish the warm starts of all ``_NEW`` lanes: the softmax and objective at
     ``z = m0 + r``, computed for up to ``VW`` of them at once in the scratch lanes ``zs``,
-    ``es`` (n, VW), ``ts`` (2, VW); a warm start is kept only if it beats the cold start."""
+    ``es`` (n, VW), ``ts`` (2, VW), ``lanes`` (VW,); a warm start is kept only if it beats
+    the cold start."""
     n = vec.shape[1]
     z, e = vec[_Z], vec[_E]
-    lanes = np.empty(VW, dtype=np.int64)
     l = 0
     while l < w:
         k = 0
@@ -317,16 +317,22 @@ def _start_warm(
             st[_NEW, ll] = 0.0
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _direction(
-    st: FloatArray, vec: FloatArray, p0l: FloatArray, hess: FloatArray, dinv: FloatArray, w: int
+    st: FloatArray,
+    vec: FloatArray,
+    cnt: IntArray,
+    p0l: FloatArray,
+    hess: FloatArray,
+    dinv: FloatArray,
+    w: int,
 ) -> None:  # pragma: no cover - compiled
     """Newton direction on every lane: gradient ``S0^-1 r + p - e_f``, Hessian
     ``S0^-1 + diag(p) - p p'`` (factored in place), ``delta = -H^-1 grad``, the decrement
     ``-grad' delta``, the largest step ``|delta|_inf``, ``u = S0^-1 delta`` and the two inner
     products with which ``(z - m0)' S0^-1 (z - m0)`` is updated along ``delta`` in O(F)."""
     n, n_lanes = p0l.shape[0], p0l.shape[2]
-    e, pr, p, grad, ef = vec[_E], vec[_PR], vec[_P], vec[_GRAD], vec[_EF]
+    e, pr, p, grad = vec[_E], vec[_PR], vec[_P], vec[_GRAD]
     delta, u = vec[_DELTA], vec[_U]
     zero = vsplat(0.0)
     for c in range(0, w, VW):
@@ -335,8 +341,10 @@ def _direction(
             at = i * n_lanes + c
             pi = vload(e, at) / tot
             vstore(p, at, pi)
-            vstore(grad, at, vload(pr, at) + pi - vload(ef, at))
+            vstore(grad, at, vload(pr, at) + pi)
         vstore(st[_OK], c, vsplat(1.0))
+    for l in range(w):  # - e_f: x - 0 = x exactly, so only the label's entry changes
+        grad[cnt[_LAB, l], l] -= 1.0
     ln.hessian_cholesky(p0l, p, hess, dinv, st[_OK], w)
     ln.cho_solve(hess, dinv, grad, delta, w)
     for c in range(0, w, VW):
@@ -345,7 +353,7 @@ def _direction(
         for i in range(n):
             d = -vload(delta, i * n_lanes + c)
             vstore(delta, i * n_lanes + c, d)
-            dec = dec - vload(grad, i * n_lanes + c) * d
+            dec = vfnma(vload(grad, i * n_lanes + c), d, dec)
             ad = vabs(d)
             step = where_gt(ad, step, ad, step)
         vstore(st[_DEC], c, dec)
@@ -356,8 +364,8 @@ def _direction(
         d_u = zero
         for i in range(n):
             d = vload(delta, i * n_lanes + c)
-            d_pr = d_pr + d * vload(pr, i * n_lanes + c)
-            d_u = d_u + d * vload(u, i * n_lanes + c)
+            d_pr = vfma(d, vload(pr, i * n_lanes + c), d_pr)
+            d_u = vfma(d, vload(u, i * n_lanes + c), d_u)
         vstore(st[_DPR], c, d_pr)
         vstore(st[_DU], c, d_u)
 
@@ -369,7 +377,7 @@ def _armijo(g0: float, gn: float, t: float, dec: float, slack: float) -> bool:  
     return gn <= g0 - _ARMIJO * t * dec + slack or dec <= slack
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _full_step_trial(
     st: FloatArray, vec: FloatArray, cnt: IntArray, w: int
 ) -> None:  # pragma: no cover
@@ -395,7 +403,7 @@ def _full_step_trial(
         st[_TAKE, l] = 1.0 if ok else 0.0
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _backtrack(st: FloatArray, vec: FloatArray, cnt: IntArray, l: int) -> bool:  # pragma: no cover
     """Armijo backtracking on lane ``l`` after a rejected full step (t = 1/2, 1/4, ...); on
     success sets ``_T``, the trial point, its softmax and objective and ``_TAKE``. False when
@@ -419,7 +427,7 @@ def _backtrack(st: FloatArray, vec: FloatArray, cnt: IntArray, l: int) -> bool: 
     return False
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no cover - compiled
     """Move every lane with ``_TAKE`` to its trial point: ``z = zn``, ``r += t delta``,
     ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``."""
@@ -477,7 +485,7 @@ def _stopped(st: FloatArray, cnt: IntArray, l: int, tol: float) -> bool:  # prag
     return False
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _optimal_to_rounding(
     z: FloatArray, m0: FloatArray, s0: FloatArray, f: int, l: int
 ) -> bool:  # pragma: no cover - compiled
@@ -557,20 +565,19 @@ def _finish(
     """Write lane ``l``'s problem out: its mode, Newton iterations, status and quadratic form;
     an unconverged iterate is accepted if it is optimal to rounding (PRECISION_LIMITED)."""
     b = cnt[_PROB, l]
-    z = vec[_Z]
     if stopped:
         status[b] = _CONVERGED
-    else:
+    else:  # rare: the views are taken only here
         q = prior_index[b]
-        accept = _optimal_to_rounding(z, m0[q], s0[q], cnt[_LAB, l], l)
+        accept = _optimal_to_rounding(vec[_Z], m0[q], s0[q], cnt[_LAB, l], l)
         status[b] = _PRECISION_LIMITED if accept else _MAX_ITER
-    for i in range(z.shape[0]):
-        z_out[b, i] = z[i, l]
+    for i in range(vec.shape[1]):
+        z_out[b, i] = vec[_Z, i, l]
     quad_out[b] = st[_QUAD, l]
     iterations[b] = cnt[_IT, l]
 
 
-@njit(**_JIT)
+@njit(**_FLAT)
 def _move_lane(
     src: int, dst: int, st: FloatArray, vec: FloatArray, p0l: FloatArray, cnt: IntArray
 ) -> None:  # pragma: no cover - compiled
@@ -579,7 +586,7 @@ def _move_lane(
     for i in range(n):
         for j in range(i + 1):
             p0l[i, j, dst] = p0l[i, j, src]
-    for v in (_Z, _R, _PR, _E, _EF):
+    for v in (_Z, _R, _PR, _E):
         for i in range(n):
             vec[v, i, dst] = vec[v, i, src]
     for s in (_TOT, _LSE, _G0, _QUAD, _PREV, _NEW):
@@ -624,27 +631,66 @@ def _solve_modes(
     iterations: IntArray,
     status: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """Newton modes of all problems, ``n_lanes`` at a time (see the module docstring)."""
+    """Newton modes of all problems, ``n_lanes`` at a time (see the module docstring): the
+    lane state, then :func:`_newton_loop`."""
     n = m0.shape[1]
-    heads = _chain_heads(warm)
-    cursor = np.zeros(1, dtype=np.int64)
-    vec = np.zeros((_N_VEC, n, n_lanes))
     st = np.zeros((_N_ST, n_lanes))
     st[_TOT] = 1.0
-    cnt = np.zeros((_N_CNT, n_lanes), dtype=np.int64)
     p0l = np.zeros((n, n, n_lanes))
     for i in range(n):
         p0l[i, i] = 1.0
-    hess = np.zeros((n, n, n_lanes))
-    dinv = np.ones((n, n_lanes))
-    busy = np.zeros(n_lanes, dtype=np.bool_)
-    stalled = np.zeros(n_lanes, dtype=np.bool_)  # no acceptable step: stop
-    rr = np.zeros(2 * n)  # scratch: one warm-start displacement and S0^-1 times it
-    loaded = np.zeros(n_lanes, dtype=np.int64)  # lanes given a new problem in this tick
-    zs = np.zeros((n, VW))  # scratch lanes of the warm starts
-    es = np.zeros((n, VW))
-    ts = np.ones((2, VW))
+    _newton_loop(
+        m0, s0, degenerate, p0, e0, tl0, prior_ok, prior_index, labels, warm, tol, max_iter,
+        z_out, quad_out, iterations, status, _chain_heads(warm), np.zeros(1, dtype=np.int64),
+        np.zeros((_N_VEC, n, n_lanes)), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
+        np.zeros((n, n, n_lanes)), np.ones((n, n_lanes)),
+        np.zeros((2, n_lanes), dtype=np.bool_), np.zeros((2, n)),
+        np.zeros(n_lanes, dtype=np.int64), np.zeros((n, VW)), np.zeros((n, VW)),
+        np.ones((2, VW)), np.zeros(VW, dtype=np.int64),
+    )  # fmt: skip
 
+
+@njit(**_FLAT)
+def _newton_loop(
+    m0: FloatArray,
+    s0: FloatArray,
+    degenerate: np.ndarray,
+    p0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    prior_ok: np.ndarray,
+    prior_index: IntArray,
+    labels: IntArray,
+    warm: np.ndarray,
+    tol: float,
+    max_iter: int,
+    z_out: FloatArray,
+    quad_out: FloatArray,
+    iterations: IntArray,
+    status: np.ndarray,
+    heads: IntArray,
+    cursor: IntArray,
+    vec: FloatArray,
+    st: FloatArray,
+    cnt: IntArray,
+    p0l: FloatArray,
+    hess: FloatArray,
+    dinv: FloatArray,
+    flags: np.ndarray,
+    rr: FloatArray,
+    loaded: IntArray,
+    zs: FloatArray,
+    es: FloatArray,
+    ts: FloatArray,
+    warm_lanes: IntArray,
+) -> None:  # pragma: no cover - compiled
+    """The refilled-lane Newton iterations of :func:`_solve_modes` on its lane state (no
+    allocation, so without Numba's runtime: the per-lane helpers inlined here take no
+    reference counts). flags (2, L): busy, stalled (no acceptable step: stop); rr (2, n):
+    one warm start's displacement and S0^-1 times it; loaded (L,): lanes given a new
+    problem in this tick; zs, es, ts, warm_lanes: scratch lanes of the warm starts."""
+    n_lanes = vec.shape[2]
+    busy, stalled = flags[0], flags[1]
     w = 0
     while w < n_lanes:
         b = _next_problem(
@@ -658,9 +704,9 @@ def _solve_modes(
         loaded[w] = w
         w += 1
     _copy_precisions(loaded, w, p0, prior_index, cnt, p0l)
-    _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, w)
+    _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, warm_lanes, w)
     while w > 0:
-        _direction(st, vec, p0l, hess, dinv, w)
+        _direction(st, vec, cnt, p0l, hess, dinv, w)
         _full_step_trial(st, vec, cnt, w)
         for l in range(w):
             cnt[_IT, l] += 1
@@ -718,11 +764,11 @@ def _solve_modes(
                 _move_lane(w, l, st, vec, p0l, cnt)
                 busy[l] = busy[w]
         if any_new:
-            _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, w)
+            _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, warm_lanes, w)
 
 
 # -------------------------------------------------------------------------- 3. summaries
-@njit(**_JIT)
+@njit(**_FLAT)
 def _mode_terms(
     p0g: FloatArray,
     low: FloatArray,
@@ -751,13 +797,13 @@ def _mode_terms(
             acc = zero
             for k in range(i, n):
                 v = vload(li, (k * n + i) * n_lanes + c)
-                acc = acc + v * v
-            acc_w = acc_w + vload(p, i * n_lanes + c) * acc
+                acc = vfma(v, v, acc)
+            acc_w = vfma(vload(p, i * n_lanes + c), acc, acc_w)
         for k in range(n):
             acc = zero
             for i in range(k + 1):
-                acc = acc + vload(li, (k * n + i) * n_lanes + c) * vload(p, i * n_lanes + c)
-            acc_w = acc_w - acc * acc
+                acc = vfma(vload(li, (k * n + i) * n_lanes + c), vload(p, i * n_lanes + c), acc)
+            acc_w = vfnma(acc, acc, acc_w)
         vstore(wtrace, c, acc_w)
 
 

@@ -25,7 +25,9 @@ from numba.extending import intrinsic
 from .._validate import FloatArray
 from ._simd import VW, vfma, vfnma, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
 
-_JIT = {"cache": True, "error_model": "numpy"}
+# No helper allocates, so none needs Numba's runtime: without it, no reference counts are
+# taken on the array arguments of each call (two atomic operations per array per call).
+_JIT = {"cache": True, "error_model": "numpy", "_nrt": False}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
 
 
