@@ -150,6 +150,8 @@ def _writable(arr: Any, dtype: Any) -> np.ndarray:
 
 def _raise_or_warn(status: np.ndarray) -> None:
     """The errors and the warning of :func:`solve_logits` (see there)."""
+    if status.size == 0 or int(status.max()) < LaplaceStatus.MAX_ITER:
+        return  # the codes below MAX_ITER are all successes: one pass in the usual case
     if np.any(status == LaplaceStatus.PRIOR_NOT_PD):
         raise ValueError(
             "cov must be positive definite: the logit covariance A Sigma A^T of a mixand "
