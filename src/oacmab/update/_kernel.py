@@ -232,13 +232,15 @@ def _copy_precisions(
     p0l: FloatArray,
 ) -> None:  # pragma: no cover - compiled
     """Lower triangles of the prior precisions of the problems just loaded into the lanes
-    ``loaded[:n_loaded]``, row by row for all of them (the lanes of a row share cache lines)."""
+    ``loaded[0, :n_loaded]``, row by row for all of them (the lanes of a row share cache
+    lines); ``loaded[1]`` receives their priors."""
     n = p0l.shape[0]
+    for t in range(n_loaded):
+        loaded[1, t] = prior_index[cnt[_PROB, loaded[0, t]]]
     for i in range(n):
         for j in range(i + 1):
             for t in range(n_loaded):
-                l = loaded[t]
-                p0l[i, j, l] = p0[prior_index[cnt[_PROB, l]], i, j]
+                p0l[i, j, loaded[0, t]] = p0[loaded[1, t], i, j]
 
 
 @njit(**_INLINE)
@@ -645,7 +647,7 @@ def _solve_modes(
         np.zeros((_N_VEC, n, n_lanes)), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
         np.zeros((n, n, n_lanes)), np.ones((n, n_lanes)),
         np.zeros((2, n_lanes), dtype=np.bool_), np.zeros((2, n)),
-        np.zeros(n_lanes, dtype=np.int64), np.zeros((n, VW)), np.zeros((n, VW)),
+        np.zeros((2, n_lanes), dtype=np.int64), np.zeros((n, VW)), np.zeros((n, VW)),
         np.ones((2, VW)), np.zeros(VW, dtype=np.int64),
     )  # fmt: skip
 
@@ -687,8 +689,9 @@ def _newton_loop(
     """The refilled-lane Newton iterations of :func:`_solve_modes` on its lane state (no
     allocation, so without Numba's runtime: the per-lane helpers inlined here take no
     reference counts). flags (2, L): busy, stalled (no acceptable step: stop); rr (2, n):
-    one warm start's displacement and S0^-1 times it; loaded (L,): lanes given a new
-    problem in this tick; zs, es, ts, warm_lanes: scratch lanes of the warm starts."""
+    one warm start's displacement and S0^-1 times it; loaded (2, L): lanes given a new
+    problem in this tick (and their priors); zs, es, ts, warm_lanes: scratch lanes of the
+    warm starts."""
     n_lanes = vec.shape[2]
     busy, stalled = flags[0], flags[1]
     w = 0
@@ -701,7 +704,7 @@ def _newton_loop(
         _load(
             b, w, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l, cnt, rr
         )
-        loaded[w] = w
+        loaded[0, w] = w
         w += 1
     _copy_precisions(loaded, w, p0, prior_index, cnt, p0l)
     _start_warm(st, vec, cnt, m0, e0, tl0, prior_index, zs, es, ts, warm_lanes, w)
@@ -747,7 +750,7 @@ def _newton_loop(
                     b, l, m0, p0, e0, tl0, prior_index, labels, warm, z_out, status, st, vec, p0l,
                     cnt, rr,
                 )  # fmt: skip
-                loaded[n_loaded] = l
+                loaded[0, n_loaded] = l
                 n_loaded += 1
                 any_new = any_new or st[_NEW, l] > 0.0
             else:
