@@ -144,6 +144,32 @@ def test_triangular_solves_inverses_and_log_det(n: int, w: int) -> None:
     )
 
 
+def test_fused_multiply_adds_round_once() -> None:
+    """vfma(a, b, c) = fl(a b + c) and vfnma(a, b, c) = fl(c - a b), each rounded once
+    (against exact rational arithmetic), lane by lane."""
+    from fractions import Fraction
+
+    from numba import njit
+
+    from oacmab.update._simd import vfma, vfnma, vload, vstore
+
+    @njit
+    def fused(a, b, c, out_fma, out_fnma):
+        vstore(out_fma, 0, vfma(vload(a, 0), vload(b, 0), vload(c, 0)))
+        vstore(out_fnma, 0, vfnma(vload(a, 0), vload(b, 0), vload(c, 0)))
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        a, b = rng.normal(size=(2, VW))
+        c = -a * b * (1 + rng.normal(size=VW) * 1e-9)  # cancellation: one rounding shows
+        fma, fnma = np.empty(VW), np.empty(VW)
+        fused(a, b, c, fma, fnma)
+        for i in range(VW):
+            fa, fb, fc = Fraction(a[i]), Fraction(b[i]), Fraction(c[i])
+            assert fma[i] == float(fa * fb + fc)
+            assert fnma[i] == float(fc - fa * fb)
+
+
 def test_log_det_from_reciprocals_falls_back_to_a_sum_of_logs_out_of_range() -> None:
     """The one log of a product must give the sum of logs where the product would under- or
     overflow (or lose digits as a subnormal on the way), lane by lane, whatever the batch."""
