@@ -257,7 +257,14 @@ class _Writer:
             batch = [j for j in batch if j.started or j.future.set_running_or_notify_cancel()]
             for j in batch:
                 j.started = True
-            rest = self.store._group(self.info, batch, urgent) if batch else []
+            try:
+                rest = self.store._group(self.info, batch, urgent) if batch else []
+            except Exception as exc:  # pragma: no cover - a bug: fail the group, keep serving
+                self.store._states.pop(self.info.id, None)
+                for j in batch:
+                    if not j.future.done():
+                        j.future.set_exception(exc)
+                rest = []
             if rest:
                 with self.cond:
                     self.others.extendleft(reversed(rest))
