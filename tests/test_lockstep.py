@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -112,22 +113,31 @@ def test_negative_reports() -> None:
 
 
 def test_unsupported_features_fall_back_to_per_run() -> None:
+    # recorded beliefs are not covered: simulate_batch runs simulate run by run
     channel = ChannelSpec(fp_rate=0.2)
-    forgetful = Forgetting(0.1)
-    agents = [AgentSpec.parse("aif/psda", forgetting=forgetful), AgentSpec.parse("ts/naive")]
-    reason = lockstep_unsupported(SCENARIO, channel, agents)
-    assert reason is not None and "forgetting" in reason
+    agents = [AgentSpec.parse("aif/psda", forgetting=Forgetting(0.1)), AgentSpec.parse("ts/naive")]
+    assert lockstep_unsupported(SCENARIO, channel, agents) is None
+    reason = lockstep_unsupported(SCENARIO, channel, agents, record_beliefs=(1,))
+    assert reason is not None and "recorded" in reason
     seeds = _seeds(17, 2)
-    got = simulate_batch(SCENARIO, channel, agents, 15, seeds)
+    got = simulate_batch(SCENARIO, channel, agents, 15, seeds, record_beliefs=(0, 15))
     for seed, res in zip(seeds, got, strict=True):
-        ref = simulate(SCENARIO, channel, agents, 15, seed)
+        ref = simulate(SCENARIO, channel, agents, 15, seed, record_beliefs=(0, 15))
         pd.testing.assert_frame_equal(
             res.steps.drop(columns="decision_seconds"), ref.steps.drop(columns="decision_seconds")
         )
         pd.testing.assert_frame_equal(res.reports, ref.reports)
+        assert set(res.beliefs["aif/psda"]) == {0, 15}
+
+    class MyForgetting(Forgetting):
+        pass
+
+    custom = [AgentSpec.parse("aif/none", forgetting=MyForgetting(0.1))]
+    reason = lockstep_unsupported(SCENARIO, channel, custom)
+    assert reason is not None and "MyForgetting" in reason
+    # dynamic scenarios and forgetting are covered (tests below)
     dynamic = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, preference_every=5)
-    assert lockstep_unsupported(dynamic, ChannelSpec(), agents) is not None
-    assert lockstep_unsupported(SCENARIO, ChannelSpec(), agents, record_beliefs=(1,)) is not None
+    assert lockstep_unsupported(dynamic, ChannelSpec(), agents) is None
 
 
 def test_bad_seeds() -> None:
@@ -300,3 +310,163 @@ def test_a_belief_beyond_the_numerical_domain_raises_as_per_run() -> None:
         simulate(SCENARIO, ChannelSpec(), agents, 5, seeds[0])
     with pytest.raises(ValueError, match="numerical domain"):
         simulate_batch(SCENARIO, ChannelSpec(), agents, 5, seeds)
+
+
+# ------------------------------------------------------------- dynamic scenarios, forgetting
+DYNAMIC_AGENTS = ("aif/none", "aif/psda", "ts/none", "ts/psda", "ucb/psda", "oracle/none")
+#: (case, scenario options, forgetting rate): every kind of dynamics of oacmab.sim.dynamics
+DYNAMIC_CASES: dict[str, tuple[dict[str, Any], float]] = {
+    "schedule": ({"preference_schedule": ((1, 2), (7, 1), (15, 0))}, 0.0),
+    "every-order": ({"preference_every": 6, "preference_order": (2, 0, 1)}, 0.0),
+    "switch-steps": ({"site_switch_steps": (5, 12)}, 0.0),
+    "switch-every": ({"site_switch_every": 7}, 0.0),
+    "hazard": ({"site_hazard": 0.15}, 0.0),
+    "drift": ({"site_drift": 0.1}, 0.0),
+    "forgetting": ({}, 0.05),
+    "switching-forgetting": ({"site_hazard": 0.1, "preference_every": 8}, 0.02),
+}
+DYNAMIC_CHANNELS = {
+    "no-reports": ChannelSpec(enabled=False),
+    "fp0": ChannelSpec(fp_rate=0.0),
+    "fp0.3-mixtures": ChannelSpec(fp_rate=0.3),  # PSDA's beliefs become mixtures
+}
+
+
+def _assert_identical(ref: SimResult, got: SimResult) -> None:
+    """Every column of both tables bit for bit (NaN equal to NaN), dtypes and the timeline."""
+    steps_ref, steps_got = ref.steps.drop(columns="decision_seconds"), got.steps
+    pd.testing.assert_frame_equal(steps_got.drop(columns="decision_seconds"), steps_ref, atol=0)
+    for col in steps_ref.columns:
+        np.testing.assert_array_equal(steps_got[col].to_numpy(), steps_ref[col].to_numpy())
+    assert list(got.reports.columns) == list(ref.reports.columns)
+    assert got.reports.dtypes.to_dict() == ref.reports.dtypes.to_dict()
+    for col in ref.reports.columns:
+        np.testing.assert_array_equal(got.reports[col].to_numpy(), ref.reports[col].to_numpy())
+    assert ref.timeline is not None and got.timeline is not None
+    np.testing.assert_array_equal(got.timeline.epoch, ref.timeline.epoch)
+    np.testing.assert_array_equal(got.timeline.preferred, ref.timeline.preferred)
+    assert len(got.timeline.epochs) == len(ref.timeline.epochs)
+    for a, b in zip(got.timeline.epochs, ref.timeline.epochs, strict=True):
+        np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(got.psi, ref.psi)
+
+
+def _compare_dynamic(
+    scenario: ScenarioSpec,
+    channel: ChannelSpec,
+    agents: list[AgentSpec],
+    horizon: int,
+    seeds: list[np.random.SeedSequence],
+) -> list[SimResult]:
+    assert lockstep_unsupported(scenario, channel, agents) is None
+    got = simulate_batch(scenario, channel, agents, horizon, seeds)
+    for seed, res in zip(seeds, got, strict=True):
+        _assert_identical(simulate(scenario, channel, agents, horizon, seed), res)
+    return got
+
+
+@pytest.mark.parametrize("channel_name", list(DYNAMIC_CHANNELS))
+@pytest.mark.parametrize("case", list(DYNAMIC_CASES))
+def test_dynamic_scenarios_and_forgetting_bit_for_bit(case: str, channel_name: str) -> None:
+    options, rate = DYNAMIC_CASES[case]
+    scenario = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, **options)
+    channel = DYNAMIC_CHANNELS[channel_name]
+    agents = [AgentSpec.parse(n, forgetting=Forgetting(rate)) for n in DYNAMIC_AGENTS]
+    got = _compare_dynamic(scenario, channel, agents, 24, _seeds(30, 3))
+    timeline = got[0].timeline
+    assert timeline is not None
+    if options:  # the dynamics are really there: the preference or the sites change
+        assert timeline.changes()
+    if channel.enabled and channel.fp_rate > 0:  # PSDA weighed the reports (mixtures)
+        gamma1 = got[0].reports.query("agent == 'aif/psda'")["gamma1"]
+        assert len(gamma1) and (gamma1 < 1.0).any()
+
+
+def test_dynamic_reports_on_all_sites_and_count_policies() -> None:
+    # reports on every site at each downlink, drawn from the sites in force; the count-based
+    # policies count the label in force from the label tallies after each switch
+    scenario = ScenarioSpec(
+        n_sites=4, n_context=3, n_labels=3, site_switch_every=5, preference_every=4
+    )
+    channel = ChannelSpec(fp_rate=0.2, report_on="all", reports_per_visit=2, downlink_interval=3)
+    agents = [
+        AgentSpec.parse(n, forgetting=Forgetting(0.03))
+        for n in ("aif/psda", "ts/naive", "ucb/psda", "egreedy/naive", "softmax/psda", "random")
+    ]
+    _compare_dynamic(scenario, channel, agents, 21, _seeds(31, 3))
+
+
+def test_dynamic_negative_reports_and_learned_reporters() -> None:
+    from oacmab.fusion import LearnedFP
+    from oacmab.sim.specs import ReporterSpec
+
+    scenario = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, site_drift=0.05, preference_every=5)
+    channel = ChannelSpec(
+        negative_prob=0.3,
+        reporters=(ReporterSpec("ann", 0.1, 1.0), ReporterSpec("bob", 0.5, 2.0)),
+    )
+    agents = [
+        AgentSpec.parse("aif/psda", reporter=LearnedFP(), forgetting=Forgetting(0.02)),
+        AgentSpec.parse("ts/psda"),
+        AgentSpec.parse("ucb/naive", forgetting=Forgetting(0.02)),
+    ]
+    _compare_dynamic(scenario, channel, agents, 20, _seeds(32, 2))
+
+
+def test_dynamic_result_independent_of_batch_composition() -> None:
+    # runs with different numbers of epochs share a batch: each is its own alone
+    scenario = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, site_hazard=0.2)
+    agents = [AgentSpec.parse("aif/psda", forgetting=Forgetting(0.05)), AgentSpec.parse("ts")]
+    seeds = _seeds(33, 4)
+    together = simulate_batch(scenario, ChannelSpec(fp_rate=0.3), agents, 20, seeds)
+    assert len({len(r.timeline.epochs) for r in together if r.timeline is not None}) > 1
+    for i in (0, 3):
+        alone = simulate_batch(scenario, ChannelSpec(fp_rate=0.3), agents, 20, seeds[i : i + 1])
+        _assert_identical(together[i], alone[0])
+
+
+def test_dynamic_schedule_beyond_the_horizon_raises_as_per_run() -> None:
+    scenario = ScenarioSpec(n_sites=4, n_context=3, n_labels=3, site_switch_steps=(3, 40))
+    agents = [AgentSpec.parse("aif")]
+    with pytest.raises(ValueError, match=r"site_switch_steps\[1\]"):
+        simulate(scenario, ChannelSpec(), agents, 10, _seeds(34, 1)[0])
+    with pytest.raises(ValueError, match=r"site_switch_steps\[1\]"):
+        simulate_batch(scenario, ChannelSpec(), agents, 10, _seeds(34, 2))
+
+
+def test_forgetting_of_many_beliefs_at_once_is_each_belief_alone() -> None:
+    # the batched forgetting the lockstep simulator uses: bit for bit Forgetting.apply of each
+    from oacmab.agent import IsotropicPrior
+    from oacmab.mixture import GaussianMixture
+
+    rng = np.random.default_rng(35)
+    d, prior = 6, IsotropicPrior(0.3, 4.0)
+    beliefs = []
+    for n in (1, 3, 2, 5):
+        a = rng.standard_normal((n, d, d))
+        covs = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(d)
+        beliefs.append(GaussianMixture(np.full(n, 1.0 / n), rng.standard_normal((n, d)), covs))
+    forgetting = Forgetting(0.07)
+    means, covs = forgetting.apply_arrays(
+        np.concatenate([b.means for b in beliefs]), np.concatenate([b.covs for b in beliefs]), prior
+    )
+    start = 0
+    for b in beliefs:
+        alone = forgetting.apply(b, prior)
+        stop = start + b.n_components
+        np.testing.assert_array_equal(means[start:stop], alone.means)
+        np.testing.assert_array_equal(covs[start:stop], alone.covs)
+        start = stop
+    # and the map itself: precision (1 - r) Lambda + r Lambda_0, toward mu_0 (module docstring)
+    lam0 = np.eye(d) / prior.cov_scale
+    for b, m, c in zip(
+        beliefs,
+        np.split(means, np.cumsum([1, 3, 2])),
+        np.split(covs, np.cumsum([1, 3, 2])),
+        strict=True,
+    ):
+        lam = np.linalg.inv(b.covs)
+        new_lam = (1 - 0.07) * lam + 0.07 * lam0
+        np.testing.assert_allclose(np.linalg.inv(c), new_lam, rtol=1e-9, atol=1e-9)
+        rhs = (1 - 0.07) * np.einsum("mij,mj->mi", lam, b.means) + 0.07 * lam0 @ np.full(d, 0.3)
+        np.testing.assert_allclose(np.einsum("mij,mj->mi", new_lam, m), rhs, rtol=1e-9, atol=1e-9)

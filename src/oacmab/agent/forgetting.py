@@ -31,7 +31,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._validate import FloatArray
 from ..component import Component, param
 from ..mixture import GaussianMixture, symmetrize
 from .settings import IsotropicPrior
@@ -60,19 +62,30 @@ class Forgetting(Component):
         ``rate == 0``)."""
         if not self.active:
             return belief
+        means, covs = self.apply_arrays(belief.means, belief.covs, prior)
+        # SPD by construction (eigenvalues lambda / ((1 - r) + r lambda / s) > 0)
+        return GaussianMixture.unchecked(belief.weights, means, covs)
+
+    def apply_arrays(
+        self, means: ArrayLike, covs: ArrayLike, prior: IsotropicPrior
+    ) -> tuple[FloatArray, FloatArray]:
+        """One step of forgetting of Gaussians given by ``means`` (..., d) and ``covs``
+        (..., d, d), any leading shape: the mixands of one belief (what :meth:`apply` does)
+        or of many beliefs at once (the lockstep simulator's). Every Gaussian gets the same
+        bits whatever shares the call (one LAPACK solve per matrix, one product per matrix on
+        contiguous inputs). Returns new C-contiguous arrays (the inputs when ``rate == 0``)."""
+        if not self.active:
+            return np.asarray(means, dtype=np.float64), np.asarray(covs, dtype=np.float64)
         r, s = self.rate, prior.cov_scale
-        covs = np.asarray(belief.covs)
-        means = np.asarray(belief.means)
+        covs = np.ascontiguousarray(covs, dtype=np.float64)
+        means = np.ascontiguousarray(means, dtype=np.float64)
         dim = covs.shape[-1]
-        b = (1.0 - r) * np.eye(dim) + (r / s) * covs  # (M, d, d), commutes with covs
+        b = (1.0 - r) * np.eye(dim) + (r / s) * covs  # (..., d, d), commutes with covs
         new_covs: np.ndarray = np.asarray(np.linalg.solve(b, covs), dtype=np.float64)
         new_covs = symmetrize(new_covs)
         rhs = (1.0 - r) * means + (r / s) * (covs @ np.full(dim, prior.mean))
         new_means = np.linalg.solve(b, rhs[..., None])[..., 0]
-        # SPD by construction (eigenvalues lambda / ((1 - r) + r lambda / s) > 0)
-        return GaussianMixture.unchecked(
-            belief.weights, np.ascontiguousarray(new_means), np.ascontiguousarray(new_covs)
-        )
+        return np.ascontiguousarray(new_means), np.ascontiguousarray(new_covs)
 
 
 __all__ = ["Forgetting"]

@@ -7,6 +7,15 @@ solve for the R runs' belief updates and one for their decisions, not R of each:
 * the world of each run (sites, outcome uniforms, report noise, downlink steps) is drawn from the
   run's own seed exactly as :func:`~oacmab.sim.simulate` draws it, and every policy draw comes
   from the run's own generator (:func:`~oacmab.sim.agent_seed`), in the same order;
+* dynamic scenarios (:mod:`oacmab.sim.dynamics`): each run's timeline (site switches, hazard
+  draws, drift, preference schedule) is made by :func:`~oacmab.sim.dynamics.make_timeline`
+  from the run's seed as in :func:`~oacmab.sim.simulate`; readings and reports are drawn from
+  the sites in force at their step, the preferred label changes in every run at once as
+  ``Agent.set_preference`` changes it (the EFE's preference vector, the counts of the new label
+  from the label tallies), and regret is taken against the timeline in force;
+* forgetting (:class:`~oacmab.agent.Forgetting`) is applied after every reading to all the
+  beliefs of all runs in one call of the agent's own
+  :meth:`~oacmab.agent.Forgetting.apply_arrays` (what ``Forgetting.apply`` computes per belief);
 * single-Gaussian beliefs (no fusion, naive fusion, PSDA assuming FP = 0 or 1: PSDA drops the
   mixands of zero weight) are kept as arrays ``(R, K, d)`` and ``(R, K, d, d)``; mixture beliefs
   (PSDA at 0 < FP < 1, declared reporters, negative reports) as one
@@ -24,9 +33,10 @@ solve for the R runs' belief updates and one for their decisions, not R of each:
   batched decision's wall time divided by R.
 
 Features the lockstep path does not cover fall back to per-run :func:`~oacmab.sim.simulate`
-(:func:`lockstep_unsupported` says why): dynamic scenarios (preference schedules, switching or
-drifting sites), forgetting, beliefs to record, components other than the registered ones,
-and any specification field it does not know set away from its default.
+(:func:`lockstep_unsupported` says why): beliefs to record, scenarios given as a
+:class:`~oacmab.sim.Scenario` or :class:`~oacmab.sim.dynamics.Timeline` rather than a spec,
+components other than the registered ones (policies, fusion rules, forgetting, prior,
+preference), and any specification field it does not know set away from its default.
 """
 
 from __future__ import annotations
@@ -44,6 +54,7 @@ from scipy.special import softmax
 
 from .._numeric import logsumexp
 from .._validate import FloatArray, IntArray, check_int
+from ..agent import Forgetting, IsotropicPrior, Preference
 from ..fusion import PSDA, NaiveFusion, NoFusion, association_probabilities, solve_checked
 from ..mixture import GaussianMixture
 from ..policy import (
@@ -60,7 +71,7 @@ from ..policy import (
 from ..reduction import Runnalls, runnalls_reduce_batch
 from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
-from .dynamics import Timeline, is_dynamic
+from .dynamics import Timeline, dynamics_rng, is_dynamic, make_timeline
 from .scenario import Scenario, sample_scenario
 from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, _child, agent_seed, simulate
 from .specs import AgentSpec, ChannelSpec, ScenarioSpec
@@ -70,15 +81,17 @@ __all__ = ["lockstep_unsupported", "simulate_batch"]
 #: Fields the lockstep path implements; any other field must keep its default value.
 _SCENARIO_FIELDS = frozenset(
     {"n_sites", "n_context", "n_labels", "preferred_label", "theta_low", "theta_high",
-     "context_prob"}
+     "context_prob", "preference_every", "site_switch_every", "site_hazard", "site_drift",
+     "preference_schedule", "preference_order", "site_switch_steps"}
 )  # fmt: skip
 _CHANNEL_FIELDS = frozenset(
     {"enabled", "downlink_interval", "report_delay", "fp_rate", "reports_per_visit", "report_on",
      "reporters", "negative_prob"}
 )  # fmt: skip
 _AGENT_FIELDS = frozenset(
-    {"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate", "reporter"}
-)
+    {"policy", "fusion", "reducer", "prior", "preference", "assumed_fp_rate", "reporter",
+     "forgetting"}
+)  # fmt: skip
 _POLICIES = (
     ActiveInference,
     ThompsonSampling,
@@ -115,8 +128,6 @@ def lockstep_unsupported(
     """Why :func:`simulate_batch` must fall back to per-run simulation, or None."""
     if not isinstance(scenario, ScenarioSpec) or type(scenario) is not ScenarioSpec:
         return "the scenario is not a plain ScenarioSpec"
-    if is_dynamic(scenario):
-        return "dynamic scenario (preference schedule or switching sites)"
     bad = _non_default(scenario, _SCENARIO_FIELDS)
     if bad:
         return f"scenario fields {bad}"
@@ -132,7 +143,11 @@ def lockstep_unsupported(
             return f"agent {spec!r} is not a plain AgentSpec"
         bad = _non_default(spec, _AGENT_FIELDS)
         if bad:
-            return f"agent {spec.name}: fields {bad} (forgetting, ...)"
+            return f"agent {spec.name}: fields {bad}"
+        if type(spec.forgetting) is not Forgetting:
+            return f"agent {spec.name}: forgetting {type(spec.forgetting).__name__}"
+        if type(spec.prior) is not IsotropicPrior or type(spec.preference) is not Preference:
+            return f"agent {spec.name}: a prior or preference other than the library's"
         if type(spec.policy) not in _POLICIES:
             return f"agent {spec.name}: policy {type(spec.policy).__name__}"
         if type(spec.fusion) not in _FUSIONS:
@@ -201,15 +216,25 @@ class _World:
         cls, spec: ScenarioSpec, channel: ChannelSpec, horizon: int, seed: np.random.SeedSequence
     ) -> _World:
         sites = sample_scenario(np.random.default_rng(_child(seed, 0)), spec)
+        timeline = (
+            make_timeline(spec, sites, horizon, dynamics_rng(seed))
+            if is_dynamic(spec)
+            else Timeline.constant(sites, horizon)
+        )
         u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
         noise = ChannelNoise.draw(
             np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites,
             channel.reports_per_visit,
         )  # fmt: skip
         # make_reports' draws for every (step, site, j) at once: draw_label's inverse CDF
-        # (the number of cdf entries <= u * cdf[-1], at most F - 1) and the uniform label
+        # (the number of cdf entries <= u * cdf[-1], at most F - 1) and the uniform label;
+        # a report on step s is drawn from the sites in force at s (simulate's _reports)
         n_labels = sites.n_labels
-        cdf = np.cumsum(sites.label_probs, axis=1)[None, :, None, :]  # (1, K, 1, F)
+        if len(timeline.epochs) == 1:
+            cdf = np.cumsum(sites.label_probs, axis=1)[None, :, None, :]  # (1, K, 1, F)
+        else:
+            probs = np.stack([e.label_probs for e in timeline.epochs])  # (E, K, F)
+            cdf = np.cumsum(probs, axis=2)[timeline.epoch][:, :, None, :]  # (T+1, K, 1, F)
         true_label = (cdf <= (noise.u_true_label[..., None] * cdf[..., -1:])).sum(axis=-1)
         true_label = np.minimum(true_label, n_labels - 1)
         wrong_label = np.minimum((noise.u_uniform_label * n_labels).astype(np.int64), n_labels - 1)
@@ -231,7 +256,7 @@ class _World:
             )
         return cls(
             sites,
-            Timeline.constant(sites, horizon),
+            timeline,
             u_outcome,
             frozenset(downlink_steps(channel, horizon)),
             np.where(correct, true_label, wrong_label),
@@ -365,9 +390,20 @@ class _Lockstep:
         self.policy, self.fusion, self.reducer = agent0.policy, agent0.fusion, agent0.reducer
         self.preference = agent0.preference
         self.preferred = agent0.preferred_label
+        self.forgetting, self.prior = agent0.forgetting, agent0.prior_settings
         self.contexts = np.stack([np.asarray(w.sites.contexts, dtype=np.float64) for w in worlds])
-        self.probs = np.stack([w.sites.label_probs for w in worlds])  # (R, K, F)
-        self.psi = np.stack([w.sites.psi for w in worlds])
+        # what is in force at every step (oacmab.sim.dynamics): the label distributions of
+        # every run's epochs stacked, probs[at[r, t]] those of run r at step t; psi (R, T+1, K)
+        # and the preferred label (T+1,), the same in every run (a function of the spec)
+        epochs = [np.stack([e.label_probs for e in w.timeline.epochs]) for w in worlds]
+        first_epoch = np.cumsum([0] + [e.shape[0] for e in epochs[:-1]])
+        self.probs = np.concatenate(epochs)  # (sum of the runs' epoch counts, K, F)
+        self.at = first_epoch[:, None] + np.stack([w.timeline.epoch for w in worlds])
+        self.psi = np.stack([w.timeline.psi() for w in worlds])
+        self.preferred_at = worlds[0].timeline.preferred
+        for w in worlds:
+            if not np.array_equal(w.timeline.preferred, self.preferred_at):
+                raise ValueError("the runs of a batch must share their preference schedule")
         self.rngs = [np.random.default_rng(agent_seed(s, spec.name)) for s in seeds]
         shape = (n_runs, self.n_sites)
         self.counts, self.successes = np.zeros(shape), np.zeros(shape)
@@ -400,7 +436,7 @@ class _Lockstep:
             counts=self.counts[r].copy(),
             successes=self.successes[r].copy(),
             t=t,
-            true_psi=self.psi[r],
+            true_psi=self.psi[r, t],
         )
 
     def _stacked(self) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray]:
@@ -595,6 +631,36 @@ class _Lockstep:
         self.successes[runs, sites] += (labels == self.preferred).astype(np.float64)
         self.label_counts[runs, sites, labels] += 1.0
         self.label_trials[runs, sites] += 1.0
+        if self.forgetting.active:
+            self.forget()
+
+    def forget(self) -> None:
+        """``Agent.observe``'s forgetting of every belief of every run, by the agent's own
+        :meth:`~oacmab.agent.Forgetting.apply_arrays` on all the mixands at once."""
+        forgetting, prior = self.forgetting, self.prior
+        if self.gaussian:
+            self.mu, self.sig = forgetting.apply_arrays(self.mu, self.sig, prior)
+            return
+        flat = [b for run in self.mix for b in run]
+        means, covs = forgetting.apply_arrays(
+            np.concatenate([b.means for b in flat]), np.concatenate([b.covs for b in flat]), prior
+        )
+        start = 0
+        for r in range(self.n_runs):
+            for k in range(self.n_sites):
+                b = flat[r * self.n_sites + k]
+                sl = slice(start, start + b.n_components)
+                self.mix[r][k] = GaussianMixture.unchecked(b.weights, means[sl], covs[sl])
+                start = sl.stop
+
+    def set_preference(self, label: int) -> None:
+        """``Agent.set_preference(label)`` in every run: the preference vector of ``label``
+        (the agent's ``preference_settings.vector``) and the counts of the new label from the
+        label tallies."""
+        self.preferred = label
+        self.preference = self.agent0.preference_settings.vector(self.n_labels, label)
+        self.counts = self.label_trials[:, :, label].copy()
+        self.successes = self.label_counts[:, :, label].copy()
 
     def fuse(
         self,
@@ -689,11 +755,13 @@ class _Lockstep:
         pending: dict[int, tuple[Any, ...]] = {}
         fused: list[tuple[Any, ...]] = []
         for t in range(1, horizon + 1):
+            if self.preferred_at[t] != self.preferred:
+                self.set_preference(int(self.preferred_at[t]))
             tic = time.perf_counter()
             sites = self.decide(t)
             seconds[t - 1] = (time.perf_counter() - tic) / n_runs
             # draw_label of every run: inverse CDF of the site's label distribution
-            cdf = np.cumsum(self.probs[runs, sites], axis=1)
+            cdf = np.cumsum(self.probs[self.at[:, t], sites], axis=1)
             lab = (cdf <= (u_outcome[:, t] * cdf[:, -1])[:, None]).sum(axis=1)
             lab = np.minimum(lab, self.n_labels - 1)
             self.observe(sites, lab)
