@@ -337,6 +337,7 @@ def reproduce(
                 ),
                 progress=progress,
                 stream=stream,
+                batch_size=executor.batch_size,
             )
         else:
             computed, kept = run_posterior_study(

@@ -167,10 +167,12 @@ def run(
     *,
     progress: bool | None = None,
     stream: IO[str] | None = None,
+    batch_size: int | str = "auto",
 ) -> tuple[int, int]:
     """Run experiment ``name`` into ``directory``; returns (runs computed, runs kept).
 
-    ``horizon`` (``--horizon``) replaces every setting's T and scales its switch period.
+    ``horizon`` (``--horizon``) replaces every setting's T and scales its switch period;
+    ``batch_size``: runs per task, simulated in lockstep (``run_sweep``'s).
     """
     from ..config import parse_config
     from ..runner import run_sweep
@@ -183,6 +185,7 @@ def run(
             make_executor(),
             progress=progress,
             stream=stream,
+            batch_size=batch_size,
         )
         return report.completed, report.skipped
 
