@@ -233,8 +233,7 @@ def test_sigkill_during_batched_sweep_then_resume_gives_the_uninterrupted_rows(
 
 def test_batched_runnalls_equals_runnalls_reduce() -> None:
     from oacmab.mixture import GaussianMixture
-    from oacmab.reduction import runnalls_reduce
-    from oacmab.sim.lockstep import _runnalls_batch
+    from oacmab.reduction import runnalls_reduce, runnalls_reduce_batch
 
     rng = np.random.default_rng(3)
     d, n = 6, 20
@@ -248,7 +247,7 @@ def test_batched_runnalls_equals_runnalls_reduce() -> None:
             means[5], covs[5], w[5] = means[2], covs[2], w[2]
         mixtures.append(GaussianMixture(w / w.sum(), means, covs))
     for limit in (10, 3):
-        got = _runnalls_batch(mixtures, limit)
+        got = runnalls_reduce_batch(mixtures, limit)
         for mix, res in zip(mixtures, got, strict=True):
             ref = runnalls_reduce(mix, limit)
             assert res.n_components == ref.n_components == limit

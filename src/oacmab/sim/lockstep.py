@@ -593,7 +593,8 @@ class _Lockstep:
 
     def _reduce(self, posts: list[GaussianMixture]) -> list[GaussianMixture]:
         """``reducer.reduce`` of every mixture; Runnalls' reductions of mixtures of one size
-        are done together (:func:`_runnalls_batch`), the others one by one."""
+        are done together (:func:`oacmab.reduction.runnalls_reduce_batch`, one compiled call),
+        the others one by one."""
         reducer = self.reducer
         out = list(posts)
         if type(reducer) is not Runnalls:
@@ -608,7 +609,7 @@ class _Lockstep:
             elif post.n_components > limit:
                 out[i] = pruned
         for idx in sizes.values():
-            reduced = _runnalls_batch([out[i] for i in idx], limit)
+            reduced = runnalls_reduce_batch([out[i] for i in idx], limit)
             for i, mix in zip(idx, reduced, strict=True):
                 out[i] = mix
         return out
@@ -853,10 +854,6 @@ def _psda_combine(
     means = np.concatenate([mix.means, post_means])
     covs = np.concatenate([mix.covs, post_covs])
     return GaussianMixture.unchecked(weights, means, covs).prune(), float(gamma[1])
-
-
-#: ``runnalls_reduce(mix, limit)`` of B mixtures of one size together, in one compiled call.
-_runnalls_batch = runnalls_reduce_batch
 
 
 def _negative_combine(
