@@ -332,6 +332,8 @@ class SweepPoint:
     load_after: float
     efficiency: float = field(default=float("nan"))
     efficiency_net: float = field(default=float("nan"))
+    walls: list[float] = field(default_factory=list)
+    fixed: list[float] = field(default_factory=list)
 
 
 def sweep_config(runs: int, horizon: int, seed: int = 20250) -> Any:
@@ -495,6 +497,8 @@ def sweep_point(
         steps_per_s_net=steps / (wall - fixed) if wall > fixed else float("nan"),
         load_before=load,
         load_after=load_average(),
+        walls=[wall],
+        fixed=[fixed],
     )
     print(
         f"  {name} x{workers}: {wall:.1f} s, {point.steps_per_s:,.0f} agent-steps/s, fixed cost "
@@ -505,6 +509,38 @@ def sweep_point(
     return point
 
 
+def merge_repetitions(points: Sequence[SweepPoint]) -> list[SweepPoint]:
+    """One point per (executor, workers): the median wall time and fixed cost of its
+    repetitions (all kept in ``walls`` and ``fixed``), the first load before, the last after."""
+    groups: dict[tuple[str, int], list[SweepPoint]] = {}
+    for p in points:
+        groups.setdefault((p.executor, p.workers), []).append(p)
+    out = []
+    for (name, n), reps in groups.items():
+        wall = statistics.median(p.wall_s for p in reps)
+        fixed = statistics.median(p.fixed_s for p in reps)
+        steps = reps[0].agent_steps
+        out.append(
+            SweepPoint(
+                executor=name,
+                workers=n,
+                runs=reps[0].runs,
+                horizon=reps[0].horizon,
+                batch_size=reps[0].batch_size,
+                agent_steps=steps,
+                wall_s=wall,
+                steps_per_s=steps / wall,
+                fixed_s=fixed,
+                steps_per_s_net=steps / (wall - fixed) if wall > fixed else float("nan"),
+                load_before=reps[0].load_before,
+                load_after=reps[-1].load_after,
+                walls=[w for p in reps for w in p.walls],
+                fixed=[f for p in reps for f in p.fixed],
+            )
+        )
+    return out
+
+
 def run_sweeps(
     workers: Sequence[int],
     runs: int,
@@ -512,32 +548,36 @@ def run_sweeps(
     batch_size: int,
     dask: bool = True,
     in_process: bool = True,
+    reps: int = 1,
 ) -> tuple[list[SweepPoint], dict[str, Any]]:
-    """Local and Dask points, interleaved by worker count (a load change hits both alike);
-    first, for reference, the sweep in this process (what ``--workers 1`` does)."""
+    """Local and Dask points by worker count, ``reps`` repetitions each with the executors
+    taking turns (a burst of load hits them alike), merged by their medians; at one worker
+    also the sweep in this process (what ``--workers 1`` does), for reference."""
     from oacmab.runner import InProcessExecutor, LocalExecutor, make_executor
 
     extra: dict[str, Any] = {}
     timed_sweep(LocalExecutor(2), 4, 8, 2)  # numba's cache filled, files in the page cache
-    points: list[SweepPoint] = []
+    raw: list[SweepPoint] = []
     with contextlib.ExitStack() as stack:
         cluster = None
         if dask:
             log_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oacmab-dask-")))
             cluster = stack.enter_context(DaskCluster(log_dir))
             extra["dask_address"] = cluster.address
-        if in_process:
-            points.append(
-                sweep_point("in-process", InProcessExecutor, 1, runs, horizon, batch_size)
-            )
         for n in sorted(workers):
-            local = functools.partial(LocalExecutor, n)
-            points.append(sweep_point("local", local, n, runs, horizon, batch_size))
             if cluster is not None:
                 while len(cluster.workers) < n:
                     cluster.add_worker()
-                remote = functools.partial(make_executor, "dask", scheduler=cluster.address)
-                points.append(sweep_point("dask", remote, n, runs, horizon, batch_size))
+            for _ in range(reps):  # the executors take turns at every repetition
+                if in_process and n == 1:
+                    here = InProcessExecutor
+                    raw.append(sweep_point("in-process", here, 1, runs, horizon, batch_size))
+                local = functools.partial(LocalExecutor, n)
+                raw.append(sweep_point("local", local, n, runs, horizon, batch_size))
+                if cluster is not None:
+                    remote = functools.partial(make_executor, "dask", scheduler=cluster.address)
+                    raw.append(sweep_point("dask", remote, n, runs, horizon, batch_size))
+    points = merge_repetitions(raw)
     for name in ("in-process", "local", "dask"):
         mine = [p for p in points if p.executor == name]
         if any(p.workers == 1 for p in mine):
@@ -580,16 +620,22 @@ def decision_tables(points: list[DecisionPoint], slopes: dict[str, dict[str, flo
     return "\n".join(lines)
 
 
+def _spread(values: Sequence[float]) -> str:
+    return f" ({min(values):.1f} to {max(values):.1f})" if len(values) > 1 else ""
+
+
 def sweep_table(points: list[SweepPoint]) -> str:
     lines = [
-        "| executor | workers | wall [s] | agent-steps/s | efficiency | fixed cost [s] "
+        "| executor | workers | wall [s], median (min to max) | agent-steps/s | efficiency "
+        "| fixed cost [s] "
         "| agent-steps/s net of it | efficiency net | load before → after |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     order = {"in-process": 0, "local": 1, "dask": 2}
     for p in sorted(points, key=lambda p: (order.get(p.executor, 3), p.workers)):
         lines.append(
-            f"| {p.executor} | {p.workers} | {p.wall_s:.1f} | {p.steps_per_s:,.0f} | "
+            f"| {p.executor} | {p.workers} | {p.wall_s:.1f}{_spread(p.walls)} | "
+            f"{p.steps_per_s:,.0f} | "
             f"{p.efficiency:.2f} | {p.fixed_s:.1f} | {p.steps_per_s_net:,.0f} | "
             f"{p.efficiency_net:.2f} | {p.load_before:.2f} → {p.load_after:.2f} |"
         )
@@ -739,6 +785,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=None, help="runs of each sweep point (240)")
     parser.add_argument("--horizon", type=int, default=None, help="T of each sweep (500)")
     parser.add_argument("--batch-size", type=int, default=None, help="runs per batch (20)")
+    parser.add_argument("--reps", type=int, default=None, help="repetitions per sweep point (3)")
     parser.add_argument("--no-dask", action="store_true", help="local executor only")
     parser.add_argument(
         "--no-in-process", action="store_true", help="skip the in-process reference point"
@@ -750,6 +797,7 @@ def main(argv: list[str] | None = None) -> int:
     sites = args.sites or (3 if quick else 5)
     budget = args.budget or (0.3 if quick else 1.5)
     rounds = args.rounds
+    reps = args.reps or (1 if quick else 3)
     workers = [int(w) for w in (args.workers or ("1,2" if quick else "1,2,3,4")).split(",")]
     runs = args.runs or (80 if quick else 240)
     horizon = args.horizon or (200 if quick else 500)
@@ -764,7 +812,7 @@ def main(argv: list[str] | None = None) -> int:
         or rounds < 1
     ):
         parser.error(
-            "--sites, --budget, --rounds, --runs, --horizon, --batch-size, --workers must be > 0"
+            "--sites, --budget, --rounds, --reps, --runs, --horizon, --batch-size, --workers: > 0"
         )
 
     started = _dt.datetime.now(_dt.UTC)
@@ -801,13 +849,19 @@ def main(argv: list[str] | None = None) -> int:
         ]
     if args.only in (None, "sweep"):
         spoints, extra = run_sweeps(
-            workers, runs, horizon, batch, dask=not args.no_dask, in_process=not args.no_in_process
+            workers,
+            runs,
+            horizon,
+            batch,
+            dask=not args.no_dask,
+            in_process=not args.no_in_process,
+            reps=reps,
         )
         result["sweep"] = {"points": [asdict(p) for p in spoints], **extra}
         plot_sweeps(spoints, args.images / "scaling_sweep.png")
         out += [
             f"## Sweep throughput ({runs} runs x T={horizon} x {len(SWEEP_AGENTS)} agents, "
-            f"batches of {batch})\n",
+            f"batches of {batch}; {reps} repetitions per point, medians)\n",
             sweep_table(spoints),
             "",
             "Fixed cost: the wall time of a tiny sweep (one lockstep batch of 2 runs x T=8 per "

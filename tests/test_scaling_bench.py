@@ -107,3 +107,20 @@ def test_sweep_table_and_figure_from_given_points(scaling: ModuleType, tmp_path:
     assert "| local | 2 |" in table and "0.90" in table
     scaling.plot_sweeps(points, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_repetitions_merge_to_their_medians(scaling: ModuleType) -> None:
+    def rep(wall: float, fixed: float, load: float) -> object:
+        return scaling.SweepPoint(
+            "dask", 2, 10, 5, 5, 100, wall, 100 / wall, fixed, 0.0, load, load + 1,
+            walls=[wall], fixed=[fixed],
+        )  # fmt: skip
+
+    reps = [rep(4.0, 1.0, 1.0), rep(2.0, 3.0, 2.0), rep(3.0, 2.0, 3.0)]
+    (merged,) = scaling.merge_repetitions(reps)
+    assert (merged.executor, merged.workers, merged.wall_s, merged.fixed_s) == ("dask", 2, 3.0, 2.0)
+    assert merged.steps_per_s == pytest.approx(100 / 3.0)
+    assert merged.steps_per_s_net == pytest.approx(100.0)
+    assert merged.walls == [4.0, 2.0, 3.0] and merged.fixed == [1.0, 3.0, 2.0]
+    assert (merged.load_before, merged.load_after) == (1.0, 4.0)
+    assert "3.0 (2.0 to 4.0)" in scaling.sweep_table([merged])
