@@ -15,10 +15,10 @@ import pytest
 import scipy.linalg
 import scipy.special
 
+from oacmab._simd import VW
 from oacmab.update import LaplaceResult, LaplaceStatus, laplace_batch, solve_logits
 from oacmab.update import _lanes as ln
 from oacmab.update._kernel import laplace_logits_kernel
-from oacmab.update._simd import VW
 
 SIZES = [1, 2, 3, 5, 12, 17]
 WIDTHS = [1, 5, VW, 2 * VW + 3]
@@ -151,7 +151,7 @@ def test_fused_multiply_adds_round_once() -> None:
 
     from numba import njit
 
-    from oacmab.update._simd import vfma, vfnma, vload, vstore
+    from oacmab._simd import vfma, vfnma, vload, vstore
 
     @njit
     def fused(a, b, c, out_fma, out_fnma):

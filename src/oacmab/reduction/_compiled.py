@@ -22,7 +22,7 @@ Floating point, stated once:
   tie rule (lexicographically smallest pair) decides them, not rounding.
 * ``log|P|`` is ``2 sum_k log L_kk`` of a Cholesky factor, right-looking and two columns at a
   time, so that the inner loops are independent row updates run in ``VW``-lane vectors
-  (:mod:`oacmab.update._simd`: lane by lane the scalar IEEE operations); each entry is still
+  (:mod:`oacmab._simd`: lane by lane the scalar IEEE operations); each entry is still
   updated in the order ``k = 0, 1, ...`` of the textbook dot-product form. The work arrays
   carry ``VW`` columns of zero padding so that a row is processed in whole vectors from any
   start (the padding stays zero). When a pivot is not > 0 (or NaN) the factorisation stops
@@ -52,8 +52,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from .._simd import VW, vload, vsplat, vstore
 from .._validate import FloatArray, IntArray
-from ..update._simd import VW, vload, vsplat, vstore
 from ._greedy import check_max_components
 
 

@@ -31,9 +31,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._simd import RUNTIME_FREE, VW, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
 from .._validate import FloatArray, IntArray
 from . import _lanes as ln
-from ._simd import VW, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
 from .result import LaplaceStatus
 
 # Sufficient-decrease constant of the Armijo test. It must be < 1/2 to let Newton take full
@@ -71,7 +71,7 @@ _JIT = {"cache": True, "error_model": "numpy"}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
 # Helpers that allocate nothing run without Numba's runtime (see ._lanes): no reference
 # counting of their array arguments at each call.
-_FLAT = {"cache": True, "error_model": "numpy", "_nrt": False}
+_FLAT = {"cache": True, "error_model": "numpy", **RUNTIME_FREE}
 
 
 # --------------------------------------------------------------------------- 1. priors

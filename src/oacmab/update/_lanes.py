@@ -1,7 +1,7 @@
 """Compiled small dense linear algebra over many problems at once ("lanes").
 
 Layout: structure of arrays with the problem index last. A batch of ``L`` problems (``L`` a
-multiple of :data:`._simd.VW`) holds a matrix as ``(n, n, L)``, a vector as ``(n, L)`` and a
+multiple of :data:`oacmab._simd.VW`) holds a matrix as ``(n, n, L)``, a vector as ``(n, L)`` and a
 scalar per problem as ``(L,)``, all C-contiguous. Each helper works on the first ``w`` lanes,
 rounded up to whole vectors of ``VW`` lanes (the extra lanes of the last vector are computed
 too and must hold finite data), one vector of lanes at a time with the scalar algorithm's
@@ -22,12 +22,24 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
+from .._simd import (
+    RUNTIME_FREE,
+    VW,
+    vfma,
+    vfnma,
+    vload,
+    vpow2,
+    vsplat,
+    vsqrt,
+    vstore,
+    where_gt,
+    where_lt,
+)
 from .._validate import FloatArray
-from ._simd import VW, vfma, vfnma, vload, vpow2, vsplat, vsqrt, vstore, where_gt, where_lt
 
 # No helper allocates, so none needs Numba's runtime: without it, no reference counts are
 # taken on the array arguments of each call (two atomic operations per array per call).
-_JIT = {"cache": True, "error_model": "numpy", "_nrt": False}
+_JIT = {"cache": True, "error_model": "numpy", **RUNTIME_FREE}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
 
 
@@ -169,7 +181,7 @@ def cholesky(
 
     Column by column (left-looking): the pivot ``a_jj - sum_k L_jk^2``, then the rows below
     it two at a time, so that each ``L_jk`` loaded serves two rows. Every product is fused
-    with its subtraction (:func:`._simd.vfnma`: one rounding), over k = 0..j-1 in order."""
+    with its subtraction (:func:`oacmab._simd.vfnma`: one rounding), over k = 0..j-1 in order."""
     n, n_lanes = a.shape[0], a.shape[2]
     for c in range(0, w, VW):
         for j in range(n):

@@ -18,11 +18,20 @@ from typing import Any
 
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils
+from numba.core import cgutils, cpu
 from numba.extending import intrinsic, models, overload, register_model
 
 #: Lanes per vector.
 VW = 16
+
+#: Options of compiled functions that allocate nothing: they run without Numba's runtime, so
+#: no reference counts are taken on their array arguments at each call (two atomic operations
+#: per array per call). ``_nrt`` is an option of Numba's CPU target (0.60 to 0.68 at least);
+#: where a Numba release no longer has it, the functions compile with the runtime (the same
+#: results, a little slower).
+RUNTIME_FREE: dict[str, bool] = (
+    {"_nrt": False} if hasattr(getattr(cpu, "CPUTargetOptions", None), "_nrt") else {}
+)
 
 _F64 = ir.DoubleType()
 _I64 = ir.IntType(64)
