@@ -2,9 +2,11 @@
 
 The estimate is simple and on the high side; it counts, per worker process, the interpreter
 with its imports and working memory, every agent's K beliefs at twice ``max_components``
-mixands (PSDA doubles a belief before it is reduced) of two d x d matrices each (d = C F: the
-covariance and its factor), and the per-run tables (horizon x agents steps rows, as many reports
-rows at most) in their pandas and Arrow copies; in the main process the tables of the runs in
+mixands (PSDA doubles a belief before it is reduced; one mixand where the agent's beliefs
+stay single Gaussians: no fusion, naive fusion, PSDA assuming FP 0, without reporters or
+negative reports) of two d x d matrices each (d = C F: the covariance and its factor), and
+the per-run tables (horizon x agents steps rows, as many reports rows at most) in their pandas
+and Arrow copies; in the main process the tables of the runs in
 flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily. With
 batches of B runs simulated in lockstep (``oacmab.runner.batch``) a worker holds the beliefs and
 tables of its B runs at once, and a finished batch reaches the main process as B runs' tables:
@@ -12,7 +14,9 @@ both terms are multiplied by B.
 
 Measured (one run of 'aif/psda' and 'ts/psda', K = 5, F = 4, T = 40, in-process; peak RSS
 against the estimate): C = 3: 301 MiB vs 321 MiB; C = 60: 309 MiB vs 498 MiB; C = 200: 396 MiB
-vs 2.2 GiB (short runs fill few mixands; long ones approach the bound).
+vs 2.2 GiB (short runs fill few mixands; long ones approach the bound). One worker's
+batch of 100 asymptotic runs (T = 1000, one mixand per site): 351 to 378 MiB against 551 MiB;
+of 50 human-benefit runs (K = 5, F = 4, 10 agents, FP = 0): 270 MiB against 384 MiB.
 """
 
 from __future__ import annotations
@@ -55,6 +59,32 @@ def _find(obj: Any, name: str, default: int, depth: int = 3) -> int:
     return default
 
 
+def _single_gaussian(agent: Any, channel: Any) -> bool:
+    """Whether ``agent``'s beliefs stay one Gaussian per site: no reports, or reports fused
+    without a mixture (none or naive fusion, or PSDA assuming FP 0 or 1) from one anonymous
+    source and no negative reports. Anything else (or unknown) may grow mixtures."""
+    from oacmab.fusion import PSDA, NaiveFusion, NoFusion
+
+    if channel is None:
+        return False
+    if not getattr(channel, "enabled", True):
+        return True
+    fusion = getattr(agent, "fusion", None)
+    if isinstance(fusion, NoFusion):
+        return True
+    if getattr(channel, "negative_prob", 1.0) > 0 or getattr(channel, "reporters", ()):
+        return False
+    if getattr(agent, "reporter", None) is not None:
+        return False
+    if isinstance(fusion, NaiveFusion):
+        return True
+    if isinstance(fusion, PSDA):
+        assumed = getattr(agent, "assumed_fp_rate", None)
+        fp = fusion.fp_rate if assumed is None else assumed
+        return fp in (0.0, 1.0)
+    return False
+
+
 def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
     """(worker bytes, table bytes) of one run of scenario ``plan``."""
     scenario = plan.scenario
@@ -63,8 +93,12 @@ def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
     f = int(_find(scenario, "n_labels", 2))
     d = c * f
     beliefs = 0
+    channel = getattr(plan, "channel", None)
     for agent in plan.agents:
-        mixands = 2 * max(1, _find(agent, "max_components", 10))
+        if _single_gaussian(agent, channel):
+            mixands = 1
+        else:
+            mixands = 2 * max(1, _find(agent, "max_components", 10))
         beliefs += k * mixands * (MATRICES_PER_MIXAND * d * d + 4 * d) * 8
     rows = 2 * horizon * len(plan.agents)  # steps plus at most as many reports
     tables = rows * ROW_BYTES
