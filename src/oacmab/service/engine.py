@@ -13,8 +13,11 @@ depends only on the mission seed, the step and the beliefs, and a replay reprodu
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import inspect
+import io
+import json
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -22,13 +25,24 @@ import numpy as np
 from scipy.special import softmax
 
 from ..agent import Agent, IsotropicPrior, Preference
+from ..agent.agent import agent_checksum
 from ..fusion import FUSIONS, REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
 from ..policy import POLICIES, Policy
 from ..reduction import REDUCERS
 from .mission import MissionSpec
 
-__all__ = ["MissionState", "build_agent", "decide", "decision_rng", "psi_summary"]
+__all__ = [
+    "SNAPSHOT_FORMAT",
+    "MissionState",
+    "build_agent",
+    "decide",
+    "decision_rng",
+    "psi_summary",
+]
+
+#: The format of a stored snapshot of the served state (:meth:`MissionState.to_snapshot`).
+SNAPSHOT_FORMAT = "oacmab-mission-state/1"
 
 
 def make_policy(spec: MissionSpec) -> Policy:
@@ -94,6 +108,16 @@ def _digest(*parts: Any) -> str:
     return h.hexdigest()[:32]
 
 
+def next_chain(chain: str, digest: str) -> str:
+    """The running digest of the log after an event of ``digest`` (``chain`` before it)."""
+    return hashlib.sha256((chain + digest).encode()).hexdigest()[:32]
+
+
+def spec_digest(spec: MissionSpec) -> str:
+    """SHA-256 of the mission file as stored (the snapshot of one mission fits no other)."""
+    return hashlib.sha256(spec.to_json().encode()).hexdigest()
+
+
 def psi_summary(
     beliefs: tuple[GaussianMixture, ...],
     contexts: np.ndarray,
@@ -145,6 +169,129 @@ class MissionState:
             scores=np.full(k, np.nan),
         )
 
+    def clone(self) -> MissionState:
+        """An independent copy, cheap: beliefs are immutable mixtures (shared); the arrays
+        updated in place (counts, tallies) are copied; the reporters' table is copied (its
+        values are immutable and replaced, never changed); components are stateless."""
+        agent = copy.copy(self.agent)
+        for name, value in vars(agent).items():
+            if isinstance(value, np.ndarray) and value.flags.writeable:
+                setattr(agent, name, value.copy())
+            elif isinstance(value, dict):
+                setattr(agent, name, dict(value))
+        new = copy.copy(self)
+        new.agent = agent
+        new.visits, new.reports, new.scores = (
+            self.visits.copy(),
+            self.reports.copy(),
+            self.scores.copy(),
+        )
+        return new
+
+    # ------------------------------------------------------------------ snapshots
+    def to_snapshot(self) -> tuple[bytes, str]:
+        """The state serialised without pickle (``np.savez`` of float64/int64 arrays and one
+        JSON string; ``allow_pickle=False``) and the SHA-256 of its entries."""
+        a = self.agent
+        meta = {
+            "format": SNAPSHOT_FORMAT,
+            "spec": spec_digest(self.spec),
+            "n_events": self.n_events,
+            "n_decisions": self.n_decisions,
+            "chain": self.chain,
+            "last_site": self.last_site,
+            "n_steps": a.n_steps,
+            "preferred_label": a.preferred_label,
+            "reporters": {n: r.to_dict() for n, r in a.reporters.items()},
+        }
+        arrays: dict[str, np.ndarray] = {
+            "meta": np.array(json.dumps(meta, sort_keys=True)),
+            "counts": a.counts,
+            "successes": a.successes,
+            "label_counts": a.label_counts,
+            "label_trials": a.label_trials,
+            "visits": self.visits,
+            "reports": self.reports,
+            "scores": self.scores,
+        }
+        for k, b in enumerate(a.beliefs):
+            arrays[f"weights_{k}"] = np.asarray(b.weights)
+            arrays[f"means_{k}"] = np.asarray(b.means)
+            arrays[f"covs_{k}"] = np.asarray(b.covs)
+        checksum = agent_checksum(arrays)
+        arrays["checksum"] = np.array(checksum)
+        buffer = io.BytesIO()
+        np.savez(buffer, allow_pickle=False, **arrays)
+        return buffer.getvalue(), checksum
+
+    def load_snapshot(self, data: bytes, checksum: str) -> None:
+        """Put the snapshot ``data`` (of :meth:`to_snapshot`) in place of this state, which
+        must be the initial state of the same mission. Raises ``ValueError`` saying why on
+        any problem (then this state must not be used: it may be half-changed)."""
+        spec, a = self.spec, self.agent
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            entries = {name: np.array(npz[name]) for name in npz.files}
+        if "checksum" not in entries or "meta" not in entries:
+            raise ValueError("no checksum or meta entry")
+        if str(entries["checksum"]) != checksum or agent_checksum(entries) != checksum:
+            raise ValueError("checksum mismatch: the snapshot was changed or damaged")
+        meta = json.loads(str(entries["meta"]))
+        if meta.get("format") != SNAPSHOT_FORMAT:
+            raise ValueError(f"format {meta.get('format')!r}, expected {SNAPSHOT_FORMAT!r}")
+        if meta["spec"] != spec_digest(spec):
+            raise ValueError("written for another mission file")
+        if meta["preferred_label"] != a.preferred_label:
+            raise ValueError("another preferred label")
+        n_sites, n_labels = spec.n_sites, spec.n_labels
+
+        def array(name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+            arr = entries[name]
+            if arr.shape != shape or arr.dtype != np.dtype(dtype):
+                raise ValueError(f"{name}: {arr.dtype} {arr.shape}, expected {dtype} {shape}")
+            return np.array(arr, order="C")
+
+        a.counts = array("counts", (n_sites,), np.float64)
+        a.successes = array("successes", (n_sites,), np.float64)
+        a.label_counts = array("label_counts", (n_sites, n_labels), np.float64)
+        a.label_trials = array("label_trials", (n_sites, n_labels), np.float64)
+        self.visits = array("visits", (n_sites,), np.int64)
+        self.reports = array("reports", (n_sites,), np.int64)
+        self.scores = array("scores", (n_sites,), np.float64)
+        dim = a.beliefs[0].dim
+        beliefs = []
+        for k in range(n_sites):
+            w = entries[f"weights_{k}"]
+            m, c = entries[f"means_{k}"], entries[f"covs_{k}"]
+            if m.ndim != 2 or m.shape[1] != dim:
+                raise ValueError(f"means_{k}: shape {m.shape}, expected (M, {dim})")
+            GaussianMixture(w, m, c)  # validates (shapes, weights, SPD) ...
+            w, m, c = (np.array(x, dtype=np.float64, order="C") for x in (w, m, c))
+            beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+        a.beliefs = tuple(beliefs)
+        if set(meta["reporters"]) != set(a.reporters):
+            raise ValueError("other reporters than the mission declares")
+        a.reporters = {n: REPORTERS.from_dict(meta["reporters"][n]) for n in a.reporters}
+        for name in ("n_events", "n_decisions", "n_steps"):
+            if not isinstance(meta[name], int) or meta[name] < 0:
+                raise ValueError(f"{name} must be a non-negative integer")
+        a.n_steps = meta["n_steps"]
+        self.n_events, self.n_decisions = meta["n_events"], meta["n_decisions"]
+        self.chain = str(meta["chain"])
+        last = meta["last_site"]
+        if last is not None and not (isinstance(last, int) and 0 <= last < n_sites):
+            raise ValueError(f"last_site {last!r} is not a site")
+        self.last_site = last
+
+    def event_digest(self, kind: str, site: int, gamma1: float | None) -> str:
+        """The digest the last event of ``kind`` at ``site`` had if nothing changed the site
+        since (decision: the last decision's; ``gamma1`` of a report as stored)."""
+        if kind == "decision":
+            assert self.last_site is not None
+            return _digest(self.n_decisions, self.last_site, self.scores)
+        if kind == "observation":
+            return self._site_digest(site)
+        return _digest(gamma1, self._site_digest(site))
+
     def _site_digest(self, k: int) -> str:
         b = self.agent.beliefs[k]
         a = self.agent
@@ -157,7 +304,7 @@ class MissionState:
 
     def _advance(self, digest: str) -> str:
         self.n_events += 1
-        self.chain = hashlib.sha256((self.chain + digest).encode()).hexdigest()[:32]
+        self.chain = next_chain(self.chain, digest)
         return digest
 
     def decide(self) -> tuple[int, int, np.ndarray, str]:

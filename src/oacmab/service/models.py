@@ -9,6 +9,12 @@
   per mission, so a lost lock could never apply an event twice silently.
 - ``idempotency``: for every POST answered with a 2xx: its key, the hash of its request and
   the answer, committed with the event.
+- ``snapshots``: the served state after event ``seq`` (beliefs, tallies, reporters, counters),
+  serialised without pickle (``np.savez`` bytes, ``allow_pickle=False``; see
+  :meth:`oacmab.service.engine.MissionState.to_snapshot`), written in the transaction of the
+  events that reach it; ``chain`` is the running digest after event ``seq`` and ``checksum``
+  the SHA-256 of the entries. A cache only: a restart loads the newest one consistent with the
+  log and replays the later events; the log stays the only authority.
 """
 
 from __future__ import annotations
@@ -18,13 +24,14 @@ from sqlalchemy import (
     Float,
     ForeignKey,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-__all__ = ["Base", "Event", "Idempotency", "Mission", "Token"]
+__all__ = ["Base", "Event", "Idempotency", "Mission", "Snapshot", "Token"]
 
 
 class Base(DeclarativeBase):
@@ -79,3 +86,16 @@ class Idempotency(Base):
     request_hash: Mapped[str] = mapped_column(String(64), nullable=False)
     status: Mapped[int] = mapped_column(Integer, nullable=False)
     response: Mapped[str] = mapped_column(Text, nullable=False)
+
+
+class Snapshot(Base):
+    __tablename__ = "snapshots"
+    __table_args__ = (UniqueConstraint("mission_id", "seq", name="uq_snapshots_mission_seq"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    mission_id: Mapped[int] = mapped_column(ForeignKey("missions.id"), nullable=False)
+    seq: Mapped[int] = mapped_column(Integer, nullable=False)
+    chain: Mapped[str] = mapped_column(String(64), nullable=False)
+    checksum: Mapped[str] = mapped_column(String(64), nullable=False)
+    format: Mapped[str] = mapped_column(String(32), nullable=False)
+    data: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
+    created: Mapped[float] = mapped_column(Float, nullable=False)

@@ -20,15 +20,26 @@ The in-memory state is a cache of the log, never the only copy: under the row lo
 compared with the mission's committed counters (event count and the running digest ``chain``);
 events written by another process (or before a restart) are replayed, with every stored digest
 checked, and a state that does not match is rebuilt from the log. The cache is dropped whenever
-a transaction fails, so it never runs ahead of the log. There is no stored snapshot: a restart
-replays the mission's log once, on the first request (see ``benchmarks/service.py``).
+a transaction fails, so it never runs ahead of the log.
+
+Snapshots (a restart replays only the recent events): every ``snapshot_every`` events (default
+:data:`SNAPSHOT_EVERY`) the group that reaches a multiple of it also stores the state after its
+last event (table ``snapshots``; :meth:`MissionState.to_snapshot`, no pickle), in the same
+transaction as those events; the two newest are kept. A state rebuilt (at a restart, or when
+the cache does not match) starts from the newest snapshot that passes every check against the
+log: its checksum; its running digest equal to the one the log's event digests give; every
+site's beliefs and counts giving the digest of the last event that changed that site (and the
+prior's where none did); the last decision's digest; the visit, report and decision counts of
+the log. Then the later events are replayed with every digest checked (a failure there
+replays the whole log). A snapshot that fails any check is logged and ignored: never trusted
+over the log. ``oacmab mission replay`` does not read snapshots.
 """
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
+import logging
 import os
 import secrets
 import threading
@@ -39,18 +50,20 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import Connection, Engine, Select, func, insert, select, update
+import numpy as np
+from sqlalchemy import Connection, Engine, Select, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from ..errors import UserError
 from .db import make_engine, migrate
-from .engine import MissionState
+from .engine import SNAPSHOT_FORMAT, MissionState, next_chain
 from .mission import MissionSpec
-from .models import Event, Idempotency, Mission, Token
+from .models import Event, Idempotency, Mission, Snapshot, Token
 
 __all__ = [
     "MAX_BATCH",
     "ROLES",
+    "SNAPSHOT_EVERY",
     "Applied",
     "Conflict",
     "DivergedError",
@@ -63,6 +76,11 @@ __all__ = [
 ROLES = ("robot", "scientist", "viewer")
 #: Most requests of one mission committed in one transaction.
 MAX_BATCH = 64
+#: A snapshot of the served state is stored every this many events (a restart replays fewer:
+#: a report costs ~3-4 ms to replay, a snapshot of K = 15 sites at 10 mixands of dimension 36
+#: is ~1.6 MB and ~10 ms to write, so 200 bounds the replay at ~1 s and costs ~8 KB per event).
+SNAPSHOT_EVERY = 200
+log = logging.getLogger("oacmab.service")
 Answer = tuple[int, dict[str, Any]]
 
 
@@ -270,10 +288,67 @@ class _Writer:
                     self.others.extendleft(reversed(rest))
 
 
+def _check_snapshot(
+    state: MissionState, seq: int, chain: str, rows: Any, priors: list[str]
+) -> None:
+    """Raise ``ValueError`` unless the loaded snapshot ``state`` of event ``seq`` (stored with
+    ``chain``) agrees with the log ``rows`` (seq, kind, site, gamma1, digest from event 1 on)
+    and ``priors`` (every site's digest at its prior)."""
+    if state.n_events != seq or state.chain != chain:
+        raise ValueError("its counters are not those of its row")
+    n_sites = len(priors)
+    visits = np.zeros(n_sites, dtype=np.int64)
+    reports = np.zeros(n_sites, dtype=np.int64)
+    last: dict[int, tuple[str, float | None, str]] = {}
+    last_decision, n_decisions, running = None, 0, ""
+    for i, (s, kind, site, gamma1, digest) in enumerate(rows, start=1):
+        if s > seq:
+            break
+        if s != i or not 0 <= site < n_sites:
+            raise ValueError(f"the log has a gap or a bad site at event {i}")
+        running = next_chain(running, digest)
+        if kind == "decision":
+            n_decisions += 1
+            last_decision = digest
+        else:
+            (visits if kind == "observation" else reports)[site] += 1
+            last[site] = (kind, gamma1, digest)
+    if running != chain:
+        raise ValueError("its running digest is not the log's")
+    if n_decisions != state.n_decisions or (last_decision is None) != (state.last_site is None):
+        raise ValueError("its decisions are not the log's")
+    if last_decision is not None and state.event_digest("decision", 0, None) != last_decision:
+        raise ValueError("its last decision is not the log's")
+    if not (np.array_equal(visits, state.visits) and np.array_equal(reports, state.reports)):
+        raise ValueError("its visit or report counts are not the log's")
+    if state.agent.n_steps != int(visits.sum()):
+        raise ValueError("its step count is not the log's")
+    for k in range(n_sites):
+        kind, gamma1, digest = last.get(k, ("observation", None, priors[k]))
+        if state.event_digest(kind, k, gamma1) != digest:
+            raise ValueError(f"site {k}: its beliefs do not give the log's digest")
+
+
 class Store:
     """The service's view of one database (thread-safe)."""
 
-    def __init__(self, url: str, *, create: bool = True, sqlite_synchronous: str = "full") -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        create: bool = True,
+        sqlite_synchronous: str = "full",
+        snapshot_every: int = SNAPSHOT_EVERY,
+    ) -> None:
+        if isinstance(snapshot_every, bool) or not isinstance(snapshot_every, int):
+            raise UserError(f"snapshot_every must be an integer >= 0, got {snapshot_every!r}")
+        if snapshot_every < 0:
+            raise UserError(f"snapshot_every must be >= 0 (0: none), got {snapshot_every}")
+        self.snapshot_every = snapshot_every
+        #: per mission: the events replayed to bring the cached state up to the log, and the
+        #: event of the snapshot its last rebuild started from (0: the whole log)
+        self.replayed: dict[int, int] = {}
+        self.rebuilt_from: dict[int, int] = {}
         self.url = url
         self.engine: Engine = make_engine(url, sqlite_synchronous)
         self.write_engine = self.engine.execution_options(immediate=True)
@@ -383,32 +458,124 @@ class Store:
         chain) are ``counters`` (under the mission's locks)."""
         n_events = counters[0]
         state = self._states.get(info.id)
+        start = None
         if (
             state is None
             or state.n_events > n_events
             or (state.n_events == n_events and state.chain != counters[2])
         ):
-            state = _initial(info.spec)
+            state, start = self._rebuild(conn, info, n_events)
             self._states[info.id] = state
         if state.n_events < n_events:
-            rows = conn.execute(
-                select(*_REPLAYED)
-                .where(
-                    Event.mission_id == info.id,
-                    Event.seq > state.n_events,
-                    Event.seq <= n_events,
+            try:
+                self._replay(conn, info, state, n_events)
+            except DivergedError:
+                if not start:
+                    raise
+                log.warning(
+                    "mission %r: the events after the snapshot of event %d do not replay; "
+                    "replaying the whole log",
+                    info.name,
+                    start,
                 )
-                .order_by(Event.seq)
-            ).all()
-            for seq, kind, site, label, negative, user, stored in rows:
-                _, digest = state.apply(kind, site, label, negative, user)
-                if digest != stored or state.n_events != seq:
-                    self._states.pop(info.id, None)
-                    raise DivergedError(f"event {seq} of mission {info.name!r} does not replay")
+                state, start = _initial(info.spec), 0
+                self._states[info.id] = state
+                self._replay(conn, info, state, n_events)
+        if start is not None:
+            self.rebuilt_from[info.id] = start
         if (state.n_events, state.n_decisions, state.chain) != counters:
             self._states.pop(info.id, None)
             raise DivergedError(f"mission {info.name!r}: the log does not give its counters")
         return state
+
+    def _replay(self, conn: Connection, info: MissionInfo, state: MissionState, upto: int) -> None:
+        """Apply the committed events after ``state`` up to ``upto``, checking every digest."""
+        rows = conn.execute(
+            select(*_REPLAYED)
+            .where(
+                Event.mission_id == info.id,
+                Event.seq > state.n_events,
+                Event.seq <= upto,
+            )
+            .order_by(Event.seq)
+        ).all()
+        self.replayed[info.id] = self.replayed.get(info.id, 0) + len(rows)
+        for seq, kind, site, label, negative, user, stored in rows:
+            _, digest = state.apply(kind, site, label, negative, user)
+            if digest != stored or state.n_events != seq:
+                self._states.pop(info.id, None)
+                raise DivergedError(f"event {seq} of mission {info.name!r} does not replay")
+
+    def _rebuild(self, conn: Connection, info: MissionInfo, upto: int) -> tuple[MissionState, int]:
+        """A state to replay the log from: the newest stored snapshot at or before event
+        ``upto`` that passes every check against the log (see the module's docstring), or
+        the initial state; and the event it is at."""
+        seqs = (
+            conn.execute(
+                select(Snapshot.seq)
+                .where(Snapshot.mission_id == info.id, Snapshot.seq <= upto)
+                .order_by(Snapshot.seq.desc())
+                .limit(3)
+            )
+            .scalars()
+            .all()
+        )
+        if not seqs:
+            return _initial(info.spec), 0
+        rows = conn.execute(
+            select(Event.seq, Event.kind, Event.site, Event.gamma1, Event.digest)
+            .where(Event.mission_id == info.id, Event.seq <= seqs[0])
+            .order_by(Event.seq)
+        ).all()
+        for seq in seqs:
+            try:
+                snap = conn.execute(
+                    select(Snapshot.chain, Snapshot.checksum, Snapshot.format, Snapshot.data).where(
+                        Snapshot.mission_id == info.id, Snapshot.seq == seq
+                    )
+                ).one()
+                if snap.format != SNAPSHOT_FORMAT:
+                    raise ValueError(f"format {snap.format!r}, expected {SNAPSHOT_FORMAT!r}")
+                state = _initial(info.spec)
+                priors = [state._site_digest(k) for k in range(info.spec.n_sites)]
+                state.load_snapshot(bytes(snap.data), snap.checksum)
+                _check_snapshot(state, seq, snap.chain, rows, priors)
+            except Exception as exc:  # any failure: this snapshot is not used
+                log.warning(
+                    "mission %r: the snapshot of event %d is ignored: %s", info.name, seq, exc
+                )
+                continue
+            return state, seq
+        return _initial(info.spec), 0
+
+    def _write_snapshot(self, conn: Connection, info: MissionInfo, state: MissionState) -> None:
+        """Store ``state`` as the snapshot of its last event (in the group's transaction) and
+        drop the snapshots before the previous one."""
+        try:
+            data, checksum = state.to_snapshot()
+        except Exception:  # pragma: no cover - a bug: the events are committed without it
+            log.exception("mission %r: no snapshot of event %d", info.name, state.n_events)
+            return
+        conn.execute(
+            insert(Snapshot).values(
+                mission_id=info.id,
+                seq=state.n_events,
+                chain=state.chain,
+                checksum=checksum,
+                format=SNAPSHOT_FORMAT,
+                data=data,
+                created=time.time(),
+            )
+        )
+        previous = conn.execute(
+            select(func.max(Snapshot.seq)).where(
+                Snapshot.mission_id == info.id, Snapshot.seq < state.n_events
+            )
+        ).scalar()
+        if previous is not None:
+            conn.execute(
+                delete(Snapshot).where(Snapshot.mission_id == info.id, Snapshot.seq < previous)
+            )
 
     def read(self, info: MissionInfo, fn: Callable[[MissionState], Any]) -> Any:
         """``fn(state)`` on the state after the last committed event (under the lock)."""
@@ -487,7 +654,7 @@ class Store:
 
     def _restore(self, info: MissionInfo, backup: MissionState, done: list[_Done]) -> MissionState:
         """The state before the group with the group's applied requests applied again."""
-        state = copy.deepcopy(backup)
+        state = backup.clone()
         self._states[info.id] = state
         for d in done:
             if d.job.apply(state).digest != d.applied.digest or state.n_events != d.seq:
@@ -533,7 +700,7 @@ class Store:
                     return out, spans
                 state = self._catch_up(conn, info, tuple(counters))
                 spans["catch_up"], t = clock() - t, clock()
-                backup = copy.deepcopy(state)
+                backup = state.clone()
                 spans["backup"], t = clock() - t, clock()
                 fresh: dict[str, tuple[str, Answer]] = {}  # keys applied in this group
                 apply_t: list[float] = []
@@ -608,7 +775,13 @@ class Store:
                             chain=state.chain,
                         )
                     )
-                spans["insert"], t = clock() - t, clock()
+                    every = self.snapshot_every
+                    if every and state.n_events // every > counters[0] // every:
+                        spans["insert"], t = clock() - t, clock()
+                        self._write_snapshot(conn, info, state)
+                        spans["snapshot"], t = clock() - t, clock()
+                spans["insert"] = spans.get("insert", 0.0) + clock() - t
+                t = clock()
             spans["commit"] = clock() - t
         return out, spans
 
