@@ -438,3 +438,22 @@ def test_the_memory_estimate_counts_the_runs_of_a_batch(tmp_path: Path) -> None:
         run_sweep(cfg, tmp_path / "b", LocalExecutor(2), max_memory=limit, batch_size=40)
     assert not (tmp_path / "b" / "manifest.json").exists()
     assert not (tmp_path / "wide" / "manifest.json").exists()
+
+
+def test_the_paper_sweeps_in_auto_batches_fit_the_default_memory_limit() -> None:
+    """The estimate must not refuse the reproduction's own sweeps on a 16 GiB machine (half of
+    it is the default limit): batches multiply a per-run bound that assumed mixtures everywhere
+    (15.9 GiB for human-benefit before beliefs that stay single Gaussians were counted as one
+    mixand)."""
+    from oacmab.reproduce.experiments import EXPERIMENTS, sweep_config
+    from oacmab.runner import estimate_peak_memory
+    from oacmab.runner.batch import resolve_batch_size
+
+    for name, exp in EXPERIMENTS.items():
+        if exp.kind != "sweep":
+            continue
+        cfg = parse_config(sweep_config(name, runs=exp.runs, horizon=exp.horizon, root_seed=1))
+        total = len(cfg.scenarios) * int(cfg.runs)
+        batch = resolve_batch_size("auto", cfg, total, 2)
+        assert batch > 1, name
+        assert estimate_peak_memory(cfg, 2, batch) < 8 * 2**30, name
