@@ -143,18 +143,26 @@ def mixand_outcome_terms(
 
     K mixtures (same d), xs (K, C); K * sum_k M_k Laplace solves in one compiled call.
     """
-    n_mix = np.array([m.n_components for m in mixtures])
-    k, m_max = len(mixtures), int(n_mix.max())
+    n_mix = [m.n_components for m in mixtures]
+    k, m_max = len(mixtures), max(n_mix)
     rows_log_c, rows_kl = solve_outcomes(
         [m.means for m in mixtures], [m.covs for m in mixtures], xs, n_labels
     )
-    arm = np.repeat(np.arange(k), n_mix)
-    pos = np.arange(arm.shape[0]) - np.repeat(np.cumsum(n_mix) - n_mix, n_mix)
+    with np.errstate(divide="ignore"):
+        rows_log_w = np.log(np.concatenate([m.weights for m in mixtures]))
+    if min(n_mix) == m_max:  # no padding: the rows are already in (arm, mixand) order
+        return (
+            rows_log_w.reshape(k, m_max),
+            rows_log_c.reshape(k, m_max, n_labels),
+            rows_kl.reshape(k, m_max, n_labels),
+        )
+    counts = np.array(n_mix)
+    arm = np.repeat(np.arange(k), counts)
+    pos = np.arange(arm.shape[0]) - np.repeat(np.cumsum(counts) - counts, counts)
     log_w = np.full((k, m_max), -np.inf)
     log_c = np.zeros((k, m_max, n_labels))
     kl = np.zeros((k, m_max, n_labels))
-    with np.errstate(divide="ignore"):
-        log_w[arm, pos] = np.log(np.concatenate([m.weights for m in mixtures]))
+    log_w[arm, pos] = rows_log_w
     log_c[arm, pos] = rows_log_c
     kl[arm, pos] = rows_kl
     return log_w, log_c, kl
