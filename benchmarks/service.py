@@ -21,6 +21,16 @@ or ``--no-pg`` skips it.
 ``--profile`` also prints where one report's time goes: the server's timing spans
 (``OACMAB_SERVICE_SPANS``) for sequential reports (one client) and for the concurrent ones.
 
+``--uvicorn HTTP/LOOP,...``: the uvicorn HTTP parsers and event loops SQLite is measured with
+(``oacmab serve --http --loop``), one server each, in this run; default ``h11/asyncio`` and,
+when httptools and uvloop are installed, ``httptools/uvloop`` too. PostgreSQL is measured with
+the last of them.
+
+In process (no HTTP, the same mission warmed up the same way): the CPU time of the thread of
+one report's apply, of the copy of the state a group takes (deepcopy, as before, against
+:meth:`MissionState.clone`), and a restart: the first read after a new :class:`Store` opens
+the database (from the newest snapshot) against ``oacmab mission replay`` (the whole log).
+
     python benchmarks/service.py [--clients 16] [--reports 800] [--repeat 3] [--profile]
 """
 
@@ -28,7 +38,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import glob
+import importlib.util
 import json
 import os
 import shutil
@@ -45,9 +57,10 @@ from typing import Any, cast
 import httpx
 import numpy as np
 
+from oacmab.service.engine import MissionState
 from oacmab.service.mission import parse_mission
 from oacmab.service.replay import replay
-from oacmab.service.store import Store
+from oacmab.service.store import Applied, Store
 
 K, C, F = 15, 3, 12
 
@@ -313,8 +326,14 @@ def measure(
             )
     finally:
         bench.close()
-    # what a restart costs: the first request replays the whole log (no stored snapshot)
+    # what a restart costs: the first read of a new store (from the newest snapshot, then the
+    # later events) against the whole log (`oacmab mission replay`, which reads no snapshot)
     store = Store(url, create=False)
+    info = store.require_mission("bench")
+    t0, c0 = time.perf_counter(), time.process_time()
+    store.read(info, lambda st: st.n_events)
+    restart = (time.perf_counter() - t0, time.process_time() - c0)
+    snap, replayed = store.rebuilt_from[info.id], store.replayed[info.id]
     t0, c0 = time.perf_counter(), time.process_time()
     result = replay(store, "bench")
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -322,7 +341,63 @@ def measure(
     assert result.ok, result.message
     for row in rows:
         row["replay"] = (result.n_events, wall, cpu)
+        row["restart"] = (snap, replayed, *restart)
     return rows
+
+
+def report_fn(site: int, label: int) -> Any:
+    def fn(state: MissionState) -> Applied:  # what the app's reports route applies
+        gamma1, digest = state.report(site, label, False, "bench")
+        return Applied("report", site, label, {"gamma1": gamma1}, digest, gamma1=gamma1)
+
+    return fn
+
+
+def in_process(tmp: Path, n: int, repeat: int) -> None:
+    """CPU (this thread) of one report's apply and of the group's copy of the state."""
+    from oacmab.service.engine import warm_up
+
+    warm_up()
+    store = Store(f"sqlite:///{tmp / 'inproc.db'}")
+    store.create_mission(parse_mission(mission()))
+    info = store.require_mission("bench")
+    state = store.read(info, lambda st: st.clone())
+    rng = np.random.default_rng(2)
+    for i in range(K * 12):
+        state.report(i % K, int(rng.integers(F)))
+    med: dict[str, list[float]] = {"apply": [], "deepcopy": [], "clone": []}
+    for _ in range(repeat):
+        for name, fn in (
+            ("deepcopy", lambda: copy.deepcopy(state)),
+            ("clone", state.clone),
+            ("apply", lambda: state.report(int(rng.integers(K)), int(rng.integers(F)))),
+        ):
+            c0 = time.thread_time()
+            for _ in range(n):
+                fn()
+            med[name].append((time.thread_time() - c0) / n * 1e3)
+    store.close()
+    m = {k: float(np.median(v)) for k, v in med.items()}
+    print(
+        f"\nin process (CPU of this thread, medians of {repeat} x {n}): one report's apply "
+        f"(PSDA + reduction) {m['apply']:.2f} ms; the group's copy of the state: deepcopy "
+        f"{m['deepcopy']:.3f} ms, clone {m['clone']:.4f} ms ({m['deepcopy'] / m['clone']:.0f}x)"
+    )
+
+
+def uvicorn_choices(text: str | None) -> list[tuple[str, str]]:
+    if text is None:
+        fast = all(importlib.util.find_spec(m) for m in ("httptools", "uvloop"))
+        text = "h11/asyncio" + (",httptools/uvloop" if fast else "")
+    out = []
+    for item in text.split(","):
+        http, _, loop = item.partition("/")
+        if http not in ("h11", "httptools", "auto") or loop not in ("asyncio", "uvloop", "auto"):
+            raise SystemExit(
+                f"--uvicorn: HTTP/LOOP items (h11|httptools / asyncio|uvloop), got {item!r}"
+            )
+        out.append((http, loop))
+    return out
 
 
 def main() -> None:
@@ -341,7 +416,13 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="also print the server's spans")
     ap.add_argument("--profile-reports", type=int, default=200)
     ap.add_argument("--json", help="also write the rows as JSON to this file")
+    ap.add_argument(
+        "--uvicorn",
+        help="HTTP/LOOP,...: the uvicorn configurations SQLite is measured with "
+        "(default h11/asyncio, and httptools/uvloop when installed)",
+    )
     args = ap.parse_args()
+    servers = uvicorn_choices(args.uvicorn)
     if min(args.clients) < 1 or args.reports < max(args.clients) or args.repeat < 1:
         ap.error("--clients must be >= 1, --reports >= the clients, --repeat >= 1")
     date = subprocess.run(["date", "-u"], capture_output=True, text=True).stdout.strip()
@@ -350,14 +431,22 @@ def main() -> None:
     with contextlib.ExitStack() as stack:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
         spans_dir = tmp if args.profile else None
-        rows += measure("SQLite", f"sqlite:///{tmp / 'bench.db'}", args, spans_dir)
+        in_process(tmp, 50, 5)
+        for i, (http, loop) in enumerate(servers):
+            serve = ("--http", http, "--loop", loop)
+            url = f"sqlite:///{tmp / f'bench{i}.db'}"
+            rows += measure(f"SQLite ({http}, {loop})", url, args, spans_dir, serve)
+        http, loop = servers[-1]
+        serve = ("--http", http, "--loop", loop)
         if args.sqlite_normal:
-            normal = ("--sqlite-synchronous", "normal")
+            normal = ("--sqlite-synchronous", "normal", *serve)
             url = f"sqlite:///{tmp / 'normal.db'}"
-            rows += measure("SQLite, synchronous=NORMAL", url, args, spans_dir, normal)
+            rows += measure(
+                f"SQLite, synchronous=NORMAL ({http}, {loop})", url, args, spans_dir, normal
+            )
         if not args.no_pg:
             pg = args.pg or stack.enter_context(throwaway_postgres())
-            rows += measure("PostgreSQL", pg, args, spans_dir)
+            rows += measure(f"PostgreSQL ({http}, {loop})", pg, args, spans_dir, serve)
     load1 = os.getloadavg()
     print(
         f"\n{date}; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} at the start, "
@@ -379,9 +468,12 @@ def main() -> None:
     print()
     for r in rows[:: len(args.clients)]:
         n, wall, cpu = cast(tuple[int, float, float], r["replay"])
+        snap, replayed, rwall, rcpu = cast(tuple[int, int, float, float], r["restart"])
         print(
-            f"{r['backend']}: replaying the log of {n} events (what a restart costs, once) "
-            f"took {wall:.1f} s ({cpu:.1f} s CPU); `oacmab mission replay` agrees"
+            f"{r['backend']}: a restart (first read of a new store) loaded the snapshot of "
+            f"event {snap} and replayed {replayed} of {n} events in {rwall:.2f} s "
+            f"({rcpu:.2f} s CPU); replaying the whole log (`oacmab mission replay`, which "
+            f"agrees) took {wall:.1f} s ({cpu:.1f} s CPU)"
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"date": date, "rows": rows}, indent=1))

@@ -158,8 +158,8 @@ def mission(db_url: str) -> Mission:
 class LiveServer:
     """``python -m oacmab.service serve`` as a child process on a free loopback port."""
 
-    def __init__(self, db: str, log: Path) -> None:
-        self.db, self.log = db, log
+    def __init__(self, db: str, log: Path, args: tuple[str, ...] = ()) -> None:
+        self.db, self.log, self.args = db, log, args
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen[bytes] | None = None
@@ -177,6 +177,7 @@ class LiveServer:
                     self.db,
                     "--port",
                     str(self.port),
+                    *self.args,
                 ],
                 stdout=fh,
                 stderr=subprocess.STDOUT,

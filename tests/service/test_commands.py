@@ -12,7 +12,7 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from fastapi.testclient import TestClient
 
-from oacmab.errors import ConfigError
+from oacmab.errors import ConfigError, UserError
 from oacmab.service.app import create_app
 from oacmab.service.db import head_revision, schema_revision
 from oacmab.service.mission import parse_mission
@@ -118,3 +118,21 @@ def test_migrations_match_the_models(mission: Mission) -> None:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert diff == []
     store.close()
+
+
+def test_serve_http_and_loop_choices(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``oacmab serve --http/--loop``: auto takes the fast one when installed, else the
+    pure-Python one; an explicit fast one that is not installed names the option."""
+    from oacmab.service import commands
+
+    monkeypatch.setattr(commands, "_installed", lambda module: False)
+    assert commands._http_loop("auto", "auto") == ("h11", "asyncio")
+    with pytest.raises(UserError, match="--http httptools: the httptools package"):
+        commands._http_loop("httptools", "auto")
+    with pytest.raises(UserError, match="--loop uvloop: the uvloop package"):
+        commands._http_loop("h11", "uvloop")
+    with pytest.raises(UserError, match="--http must be one of auto, h11, httptools"):
+        commands._http_loop("fast", "auto")
+    monkeypatch.setattr(commands, "_installed", lambda module: True)
+    assert commands._http_loop("auto", "auto") == ("httptools", "uvloop")
+    assert commands._http_loop("h11", "asyncio") == ("h11", "asyncio")

@@ -1,7 +1,9 @@
-"""A real uvicorn server: load, SIGKILL during load, and the simulated mission over HTTP."""
+"""A real uvicorn server: load, SIGKILL during load, the simulated mission over HTTP, and
+uvicorn's HTTP parsers and event loops (h11/asyncio always; httptools/uvloop when installed)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import threading
 import time
@@ -187,3 +189,42 @@ def test_simulate_bad_arguments(bad: list[str]) -> None:
     )
     assert run.returncode == 2
     assert run.stderr.startswith("oacmab: error: ")
+
+
+@pytest.mark.parametrize(
+    "http, loop",
+    [
+        ("h11", "asyncio"),
+        pytest.param(
+            "httptools",
+            "uvloop",
+            marks=pytest.mark.skipif(
+                not all(importlib.util.find_spec(m) for m in ("httptools", "uvloop")),
+                reason="httptools and uvloop are optional (not installed)",
+            ),
+        ),
+    ],
+)
+def test_http_parsers_and_loops(mission: Mission, tmp_path: Path, http: str, loop: str) -> None:
+    """The service works the same with the pure-Python HTTP parser and loop and the fast ones:
+    a report, its retry, a conflicting key, an oversized body, a bad token, a read."""
+    server = LiveServer(mission.url, tmp_path / "server.log", ("--http", http, "--loop", loop))
+    server.start()
+    try:
+        sci = {"Authorization": f"Bearer {mission.tokens['scientist']}"}
+        with httpx.Client(base_url=server.url, timeout=30) as c:
+            url = f"/api/missions/{mission.name}/reports"
+            key = {"Idempotency-Key": "one"}
+            first = c.post(url, json={"site": 1, "label": 2}, headers={**sci, **key})
+            again = c.post(url, json={"site": 1, "label": 2}, headers={**sci, **key})
+            other = c.post(url, json={"site": 0, "label": 2}, headers={**sci, **key})
+            big = c.post(url, content=b"{" + b" " * 20_000 + b"}", headers=sci)
+            bad = c.post(url, json={"site": 1, "label": 2}, headers={"Authorization": "Bearer x"})
+            viewer = {"Authorization": f"Bearer {mission.tokens['viewer']}"}
+            events = c.get(f"/api/missions/{mission.name}/events", headers=viewer)
+        assert first.status_code == 201 and again.json() == first.json()
+        assert other.status_code == 409 and big.status_code == 413 and bad.status_code == 401
+        assert [e["event_id"] for e in events.json()] == [first.json()["event_id"]] == [1]
+        assert f"({http}, {loop})" in server.log.read_text()
+    finally:
+        server.stop()

@@ -183,11 +183,51 @@ def _serve(args: argparse.Namespace) -> int:
         pass
     from .engine import warm_up
 
+    http, loop = _http_loop(args.http, args.loop)
     store = _store(args.db, create=True, sqlite_synchronous=args.sqlite_synchronous)
     warm_up()
-    print(f"serving {args.db} on http://{args.host}:{args.port}/", flush=True)
-    uvicorn.run(create_app(store), host=args.host, port=args.port, log_level=args.log_level)
+    print(f"serving {args.db} on http://{args.host}:{args.port}/ ({http}, {loop})", flush=True)
+    uvicorn.run(
+        create_app(store),
+        host=args.host,
+        port=args.port,
+        log_level=args.log_level,
+        http=http,
+        loop=loop,
+    )
     return 0
+
+
+#: ``oacmab serve --http`` and ``--loop``: the choices and the fast one of each, an optional
+#: package (``auto``: the fast one when it is installed, else the pure-Python default).
+HTTP_CHOICES = ("auto", "h11", "httptools")
+LOOP_CHOICES = ("auto", "asyncio", "uvloop")
+
+
+def _installed(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _http_loop(http: str, loop: str) -> tuple[str, str]:
+    """The HTTP parser and event loop uvicorn is to use; an explicit choice of one that is
+    not installed is a :class:`UserError` naming the option."""
+    for option, value, fast, choices in (
+        ("--http", http, "httptools", HTTP_CHOICES),
+        ("--loop", loop, "uvloop", LOOP_CHOICES),
+    ):
+        if value not in choices:
+            raise UserError(f"{option} must be one of {', '.join(choices)}, got {value!r}")
+        if value == fast and not _installed(fast):
+            raise UserError(
+                f"{option} {fast}: the {fast} package is not installed (pip install {fast})"
+            )
+    if http == "auto":
+        http = "httptools" if _installed("httptools") else "h11"
+    if loop == "auto":
+        loop = "uvloop" if _installed("uvloop") else "asyncio"
+    return http, loop
 
 
 def register(sub: Any) -> None:
@@ -245,6 +285,18 @@ def register(sub: Any) -> None:
         help="SQLite only: full (default) makes every answered write durable against a power "
         "loss; normal (WAL) only against a crash of the server process, saving an fsync per "
         "commit",
+    )
+    p.add_argument(
+        "--http",
+        default="auto",
+        choices=HTTP_CHOICES,
+        help="the HTTP parser: auto (default: httptools when installed, else h11), h11, httptools",
+    )
+    p.add_argument(
+        "--loop",
+        default="auto",
+        choices=LOOP_CHOICES,
+        help="the event loop: auto (default: uvloop when installed, else asyncio), asyncio, uvloop",
     )
     p.add_argument(
         "--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"]
