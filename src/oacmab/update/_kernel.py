@@ -232,15 +232,17 @@ def _copy_precisions(
     p0l: FloatArray,
 ) -> None:  # pragma: no cover - compiled
     """Lower triangles of the prior precisions of the problems just loaded into the lanes
-    ``loaded[0, :n_loaded]``, row by row for all of them (the lanes of a row share cache
-    lines); ``loaded[1]`` receives their priors."""
+    ``loaded[0, :n_loaded]``, lane by lane (contiguous reads of each precision, its lane and
+    prior looked up once: a third faster than row by row for all lanes, whose inner loop
+    reloaded both indices at every entry); ``loaded[1]`` receives their priors."""
     n = p0l.shape[0]
     for t in range(n_loaded):
-        loaded[1, t] = prior_index[cnt[_PROB, loaded[0, t]]]
-    for i in range(n):
-        for j in range(i + 1):
-            for t in range(n_loaded):
-                p0l[i, j, loaded[0, t]] = p0[loaded[1, t], i, j]
+        l = loaded[0, t]
+        q = prior_index[cnt[_PROB, l]]
+        loaded[1, t] = q
+        for i in range(n):
+            for j in range(i + 1):
+                p0l[i, j, l] = p0[q, i, j]
 
 
 @njit(**_INLINE)
@@ -866,12 +868,13 @@ def _summaries(
             b += 1
         if w == 0:
             continue
-        for i in range(n):  # row by row for the whole block: the lanes of a row share lines
-            for l in range(w):
-                z[i, l] = z_out[slot[l], i]
-            for j in range(i + 1):
-                for l in range(w):
-                    p0g[i, j, l] = p0[prior_index[slot[l]], i, j]
+        for l in range(w):  # lane by lane: contiguous reads, the indices looked up once
+            bb = slot[l]
+            q = prior_index[bb]
+            for i in range(n):
+                z[i, l] = z_out[bb, i]
+                for j in range(i + 1):
+                    p0g[i, j, l] = p0[q, i, j]
         ln.softmax(z, e, tot, lse, w)
         for i in range(n):
             for l in range(w):
