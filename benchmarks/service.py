@@ -22,9 +22,10 @@ or ``--no-pg`` skips it.
 (``OACMAB_SERVICE_SPANS``) for sequential reports (one client) and for the concurrent ones.
 
 ``--uvicorn HTTP/LOOP,...``: the uvicorn HTTP parsers and event loops SQLite is measured with
-(``oacmab serve --http --loop``), one server each, in this run; default ``h11/asyncio`` and,
-when httptools and uvloop are installed, ``httptools/uvloop`` too. PostgreSQL is measured with
-the last of them.
+(``oacmab serve --http --loop``), one server each, in this run, their repetitions interleaved
+(so that they share the machine's load alike; also with ``--sqlite-normal``); default
+``h11/asyncio`` and, when httptools and uvloop are installed, ``httptools/uvloop`` too.
+PostgreSQL is measured with the last of them.
 
 In process (no HTTP, the same mission warmed up the same way): the CPU time of the thread of
 one report's apply, of the copy of the state a group takes (deepcopy, as before, against
@@ -277,57 +278,80 @@ def summarise_spans(path: Path, label: str) -> None:
 
 
 def measure(
-    name: str,
-    url: str,
+    configs: list[tuple[str, str, tuple[str, ...]]],
     args: argparse.Namespace,
     spans_dir: Path | None,
-    serve_args: tuple[str, ...] = (),
 ) -> list[dict[str, object]]:
-    spans = spans_dir / f"{len(list(spans_dir.iterdir()))}.jsonl" if spans_dir else None
-    bench = Bench(url, spans, serve_args)
-    rows: list[dict[str, object]] = []
+    """Every figure of each (name, database URL, serve arguments) of ``configs``: one server
+    each, all started at once, their repetitions interleaved (repetition r of every server
+    before repetition r + 1 of any), so that they share the machine's load alike."""
+    benches = []
     try:
-        bench.warm_up()
-        if spans is not None:
-            spans.write_text("")  # drop the warm-up's spans
-            t0 = time.perf_counter()
-            bench.rate(args.profile_reports, 1, 90)
-            rtt = (time.perf_counter() - t0) / args.profile_reports * 1e3
-            summarise_spans(spans, f"{name}, one client (client round trip {rtt:.2f} ms)")
+        for name, url, serve_args in configs:
+            spans = spans_dir / f"{len(list(spans_dir.iterdir()))}.jsonl" if spans_dir else None
+            benches.append((name, url, spans, Bench(url, spans, serve_args)))
+        for name, _, spans, bench in benches:
+            bench.warm_up()
+            if spans is not None:
+                spans.write_text("")  # drop the warm-up's spans
+                t0 = time.perf_counter()
+                bench.rate(args.profile_reports, 1, 90)
+                rtt = (time.perf_counter() - t0) / args.profile_reports * 1e3
+                summarise_spans(spans, f"{name}, one client (client round trip {rtt:.2f} ms)")
+        rows: list[dict[str, object]] = []
         for clients in args.clients:
-            if spans is not None:
-                spans.write_text("")
-            rates, cpus, p50, p99, l50, l99 = [], [], [], [], [], []
+            figures: dict[str, dict[str, list[float]]] = {
+                name: {k: [] for k in ("rate", "cpu", "p50", "p99", "l50", "l99")}
+                for name, *_ in benches
+            }
+            for _, _, spans, _ in benches:
+                if spans is not None:
+                    spans.write_text("")
             for rep in range(args.repeat):
-                r, cpu = bench.rate(args.reports, clients, 100 + rep)
-                rates.append(r)
-                cpus.append(cpu)
-                lat = bench.decisions(args.decisions)
-                p50.append(np.percentile(lat, 50))
-                p99.append(np.percentile(lat, 99))
-                lat = bench.decisions_under_load(args.decisions, clients, 200 + rep)
-                l50.append(np.percentile(lat, 50))
-                l99.append(np.percentile(lat, 99))
-            if spans is not None:
-                summarise_spans(spans, f"{name}, {clients} clients")
-            rows.append(
-                {
-                    "backend": name,
-                    "clients": clients,
-                    "reports_per_s": float(np.median(rates)),
-                    "cpu_ms_per_report": float(np.median(cpus)),
-                    "decision_p50_ms": float(np.median(p50)),
-                    "decision_p99_ms": float(np.median(p99)),
-                    "loaded_p50_ms": float(np.median(l50)),
-                    "loaded_p99_ms": float(np.median(l99)),
-                    "all_rates": [round(x, 1) for x in rates],
-                    "all_p99": [round(float(x), 1) for x in p99],
-                }
-            )
+                for name, _, _, bench in benches:
+                    f = figures[name]
+                    r, cpu = bench.rate(args.reports, clients, 100 + rep)
+                    f["rate"].append(r)
+                    f["cpu"].append(cpu)
+                    lat = bench.decisions(args.decisions)
+                    f["p50"].append(float(np.percentile(lat, 50)))
+                    f["p99"].append(float(np.percentile(lat, 99)))
+                    lat = bench.decisions_under_load(args.decisions, clients, 200 + rep)
+                    f["l50"].append(float(np.percentile(lat, 50)))
+                    f["l99"].append(float(np.percentile(lat, 99)))
+            for name, _, spans, _ in benches:
+                if spans is not None:
+                    summarise_spans(spans, f"{name}, {clients} clients")
+                f = figures[name]
+                rows.append(
+                    {
+                        "backend": name,
+                        "clients": clients,
+                        "reports_per_s": float(np.median(f["rate"])),
+                        "cpu_ms_per_report": float(np.median(f["cpu"])),
+                        "decision_p50_ms": float(np.median(f["p50"])),
+                        "decision_p99_ms": float(np.median(f["p99"])),
+                        "loaded_p50_ms": float(np.median(f["l50"])),
+                        "loaded_p99_ms": float(np.median(f["l99"])),
+                        "all_rates": [round(x, 1) for x in f["rate"]],
+                        "all_p99": [round(x, 1) for x in f["p99"]],
+                    }
+                )
     finally:
-        bench.close()
-    # what a restart costs: the first read of a new store (from the newest snapshot, then the
-    # later events) against the whole log (`oacmab mission replay`, which reads no snapshot)
+        for *_, bench in benches:
+            bench.close()
+    for name, url, _, _ in benches:
+        restart, replayed = restart_cost(url)
+        for row in rows:
+            if row["backend"] == name:
+                row["replay"], row["restart"] = replayed, restart
+    return rows
+
+
+def restart_cost(url: str) -> tuple[tuple[int, int, float, float], tuple[int, float, float]]:
+    """What a restart costs: the first read of a new store (from the newest snapshot, then
+    the later events: snapshot event, events replayed, wall s, CPU s) against the whole log
+    (`oacmab mission replay`, which reads no snapshot: events, wall s, CPU s)."""
     store = Store(url, create=False)
     info = store.require_mission("bench")
     t0, c0 = time.perf_counter(), time.process_time()
@@ -339,10 +363,7 @@ def measure(
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     store.close()
     assert result.ok, result.message
-    for row in rows:
-        row["replay"] = (result.n_events, wall, cpu)
-        row["restart"] = (snap, replayed, *restart)
-    return rows
+    return (snap, replayed, *restart), (result.n_events, wall, cpu)
 
 
 def report_fn(site: int, label: int) -> Any:
@@ -432,21 +453,20 @@ def main() -> None:
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
         spans_dir = tmp if args.profile else None
         in_process(tmp, 50, 5)
+        sqlite: list[tuple[str, str, tuple[str, ...]]] = []
         for i, (http, loop) in enumerate(servers):
-            serve = ("--http", http, "--loop", loop)
-            url = f"sqlite:///{tmp / f'bench{i}.db'}"
-            rows += measure(f"SQLite ({http}, {loop})", url, args, spans_dir, serve)
+            serve: tuple[str, ...] = ("--http", http, "--loop", loop)
+            sqlite.append((f"SQLite ({http}, {loop})", f"sqlite:///{tmp / f'bench{i}.db'}", serve))
         http, loop = servers[-1]
         serve = ("--http", http, "--loop", loop)
         if args.sqlite_normal:
             normal = ("--sqlite-synchronous", "normal", *serve)
             url = f"sqlite:///{tmp / 'normal.db'}"
-            rows += measure(
-                f"SQLite, synchronous=NORMAL ({http}, {loop})", url, args, spans_dir, normal
-            )
+            sqlite.append((f"SQLite, synchronous=NORMAL ({http}, {loop})", url, normal))
+        rows += measure(sqlite, args, spans_dir)
         if not args.no_pg:
             pg = args.pg or stack.enter_context(throwaway_postgres())
-            rows += measure(f"PostgreSQL ({http}, {loop})", pg, args, spans_dir, serve)
+            rows += measure([(f"PostgreSQL ({http}, {loop})", pg, serve)], args, spans_dir)
     load1 = os.getloadavg()
     print(
         f"\n{date}; load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} at the start, "
@@ -466,7 +486,7 @@ def main() -> None:
             f"{r['decision_p99_ms']:.1f} | {r['loaded_p50_ms']:.0f} / {r['loaded_p99_ms']:.0f} |"
         )
     print()
-    for r in rows[:: len(args.clients)]:
+    for r in {str(r["backend"]): r for r in rows}.values():
         n, wall, cpu = cast(tuple[int, float, float], r["replay"])
         snap, replayed, rwall, rcpu = cast(tuple[int, int, float, float], r["restart"])
         print(

@@ -77,8 +77,9 @@ ROLES = ("robot", "scientist", "viewer")
 #: Most requests of one mission committed in one transaction.
 MAX_BATCH = 64
 #: A snapshot of the served state is stored every this many events (a restart replays fewer:
-#: a report costs ~3-4 ms to replay, a snapshot of K = 15 sites at 10 mixands of dimension 36
-#: is ~1.6 MB and ~10 ms to write, so 200 bounds the replay at ~1 s and costs ~8 KB per event).
+#: a report costs ~2-4 ms to replay; a snapshot of K = 15 sites at 10 mixands of dimension 36
+#: is 1.6 MB, ~5 ms CPU to serialise and ~9 ms to load and check, so 200 bounds the replay of
+#: a restart at ~1 s and costs ~8 KB of database per event).
 SNAPSHOT_EVERY = 200
 log = logging.getLogger("oacmab.service")
 Answer = tuple[int, dict[str, Any]]
