@@ -145,6 +145,13 @@ def solve_logits(
 
 def _writable(arr: Any, dtype: Any) -> np.ndarray:
     """C-contiguous, writable (one compiled signature for the kernel) array of ``dtype``."""
+    if (
+        type(arr) is np.ndarray
+        and arr.dtype == dtype
+        and arr.flags.c_contiguous
+        and arr.flags.writeable
+    ):
+        return arr  # what np.require returns too, without its argument handling
     return np.require(arr, dtype=dtype, requirements=["C", "W"])
 
 
