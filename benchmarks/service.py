@@ -209,6 +209,14 @@ class Bench:
         wall, cpu = time.perf_counter() - tic, cpu_seconds(self.proc.pid) - cpu0
         return done / wall, cpu / done * 1e3
 
+    def health_cpu(self, n: int) -> float:
+        """Server CPU ms per ``GET /api/health`` (one client): the HTTP layer's own cost."""
+        with httpx.Client(timeout=60) as h:
+            cpu0 = cpu_seconds(self.proc.pid)
+            for _ in range(n):
+                h.get(f"{self.root}/api/health").raise_for_status()
+            return (cpu_seconds(self.proc.pid) - cpu0) / n * 1e3
+
     def decisions(self, n: int) -> np.ndarray:
         """Client-side latencies (ms) of ``n`` decisions, one after the other."""
         lat = []
@@ -298,6 +306,10 @@ def measure(
                 bench.rate(args.profile_reports, 1, 90)
                 rtt = (time.perf_counter() - t0) / args.profile_reports * 1e3
                 summarise_spans(spans, f"{name}, one client (client round trip {rtt:.2f} ms)")
+        health: dict[str, list[float]] = {name: [] for name, *_ in benches}
+        for _ in range(args.repeat):
+            for name, _, _, bench in benches:
+                health[name].append(bench.health_cpu(500))
         rows: list[dict[str, object]] = []
         for clients in args.clients:
             figures: dict[str, dict[str, list[float]]] = {
@@ -335,6 +347,7 @@ def measure(
                         "loaded_p99_ms": float(np.median(f["l99"])),
                         "all_rates": [round(x, 1) for x in f["rate"]],
                         "all_p99": [round(x, 1) for x in f["p99"]],
+                        "health_cpu_ms": float(np.median(health[name])),
                     }
                 )
     finally:
@@ -493,7 +506,8 @@ def main() -> None:
             f"{r['backend']}: a restart (first read of a new store) loaded the snapshot of "
             f"event {snap} and replayed {replayed} of {n} events in {rwall:.2f} s "
             f"({rcpu:.2f} s CPU); replaying the whole log (`oacmab mission replay`, which "
-            f"agrees) took {wall:.1f} s ({cpu:.1f} s CPU)"
+            f"agrees) took {wall:.1f} s ({cpu:.1f} s CPU); the HTTP layer: "
+            f"{r['health_cpu_ms']:.2f} ms server CPU per GET /api/health"
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"date": date, "rows": rows}, indent=1))
