@@ -144,3 +144,30 @@ def test_best_site_fraction_from_regret_increments() -> None:
     )
     out = best_site_fraction(steps).set_index("agent").fraction
     assert out["a"] == pytest.approx(0.75) and out["b"] == pytest.approx(0.5)
+
+
+def test_regret_curves_mean_and_standard_error_per_step_equal_a_direct_computation() -> None:
+    from scipy import stats as sps
+
+    from oacmab.analysis import regret_curves
+
+    rng = np.random.default_rng(4)
+    rows = []
+    for scenario in ("b", "a"):
+        for agent, runs in (("ts/none", 5), ("aif/psda", 1)):  # one run: no standard error
+            for run in range(runs):
+                for t in range(1, 4):
+                    rows.append((scenario, agent, run, t, float(rng.gamma(2.0, 3.0))))
+    steps = pd.DataFrame(rows, columns=["scenario", "agent", "run", "t", "regret"])
+    curves = regret_curves(steps)
+    assert list(curves.columns) == ["scenario", "agent", "t", "mean", "se", "n"]
+    for row in curves.itertuples():
+        values = steps[
+            (steps.scenario == row.scenario) & (steps.agent == row.agent) & (steps.t == row.t)
+        ].regret.to_numpy()
+        assert row.n == values.size
+        assert row.mean == pytest.approx(values.mean(), rel=1e-13)
+        if values.size > 1:
+            assert row.se == pytest.approx(float(sps.sem(values)), rel=1e-12)
+        else:
+            assert np.isnan(row.se)

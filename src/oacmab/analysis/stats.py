@@ -37,11 +37,16 @@ def final_regret_table(steps: pd.DataFrame) -> pd.DataFrame:
 
 
 def regret_curves(steps: pd.DataFrame) -> pd.DataFrame:
-    """Mean cumulative regret and its standard error per (scenario, agent, t)."""
+    """Mean cumulative regret and its standard error per (scenario, agent, t).
+
+    The standard error is the sample s.d. over sqrt(n) as :func:`standard_error`, computed by
+    pandas for all groups at once (the curves have one group per step: a per-group Python
+    call took seconds); it agrees with ``scipy.stats.sem`` to rounding (tested)."""
     out = steps.groupby(["scenario", "agent", "t"], sort=True).regret.agg(
-        mean="mean", se=standard_error, n="size"
+        mean="mean", sd="std", n="size"
     )
-    return out.reset_index()
+    out["se"] = out.pop("sd") / np.sqrt(out["n"])
+    return out[["mean", "se", "n"]].reset_index()
 
 
 @dataclass(frozen=True)

@@ -162,7 +162,9 @@ def _missing(number: int, key: str, name: str) -> list[str]:
 
 
 def _scenarios(steps: pd.DataFrame) -> list[str]:
-    return list(dict.fromkeys(steps.scenario))
+    """The scenarios of ``steps`` in order of first appearance (vectorised: a sweep's steps
+    are millions of rows)."""
+    return [str(s) for s in pd.unique(steps.scenario)]
 
 
 def _fp_of(steps: pd.DataFrame, scen: str) -> float:

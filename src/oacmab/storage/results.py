@@ -177,6 +177,8 @@ def _load(
     columns: Sequence[str] | None,
     row_filter: Any = None,
 ) -> pd.DataFrame:
+    import numpy as np
+    import pandas as pd
     import pyarrow as pa
     import pyarrow.dataset as ds
 
@@ -215,7 +217,9 @@ def _load(
     sort_cols = []
     for key in keys:
         if key in order:
-            frame[f"__{key}"] = frame[key].map(order[key]).astype("float64")
+            # the position in config order (NaN for a name the manifest lacks), vectorised
+            codes = pd.Index(list(order[key])).get_indexer(frame[key])
+            frame[f"__{key}"] = np.where(codes >= 0, codes, np.nan)
             sort_cols += [f"__{key}", key]
         else:
             sort_cols.append(key)
