@@ -309,11 +309,15 @@ def test_sigkill_part_way_then_resume_gives_exactly_the_uninterrupted_rows(
 def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
     tmp_path: Path,
 ) -> None:
-    data = tiny_config(runs=30, horizon=40, agents=["ts/psda"])
+    # long enough (about 20 s on 2 cores) that the interrupt lands while runs remain: single
+    # runs (--batch-size 1), each finished run written as it arrives
+    data = tiny_config(runs=200, horizon=60, agents=["ts/psda"])
+    total = len(data["scenarios"]) * data["runs"]
     cfg_path = tmp_path / "sweep.toml"
     cfg_path.write_text(to_toml(data))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "oacmab", "run", str(cfg_path), "--out", str(out), "-j", "2"]
+    cmd += ["--batch-size", "1"]
     proc = subprocess.Popen(
         cmd, env=child_env(), stderr=subprocess.PIPE, text=True, start_new_session=True
     )
@@ -335,7 +339,7 @@ def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
         if _pgroup_alive(proc.pid):
             os.killpg(proc.pid, signal.SIGKILL)
     n_done = len(finished_runs(out))
-    assert 1 <= n_done < 60
+    assert 1 <= n_done < total
     assert not [p for p in (out / RUNS).iterdir() if p.name.startswith(".tmp-")]
 
 
