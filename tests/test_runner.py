@@ -306,6 +306,23 @@ def test_sigkill_part_way_then_resume_gives_exactly_the_uninterrupted_rows(
     pd.testing.assert_frame_equal(load_reports(out), load_reports(tmp_path / "clean"))
 
 
+def _as_from_a_shell() -> None:
+    """In the child before exec: SIGINT handled by default and not blocked, as a command
+    started from a shell has it, whatever this test process (its libraries' threads and
+    signal masks) inherited."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _signal_state(pid: int) -> str:
+    """The SigBlk/SigIgn/SigCgt masks of process ``pid`` (Linux), for a failure message."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return "unknown"
+    return ", ".join(x for x in lines if x.startswith(("SigBlk", "SigIgn", "SigCgt")))
+
+
 def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
     tmp_path: Path,
 ) -> None:
@@ -319,16 +336,22 @@ def test_ctrl_c_stops_the_sweep_keeps_finished_runs_and_leaves_no_workers(
     cmd = [sys.executable, "-m", "oacmab", "run", str(cfg_path), "--out", str(out), "-j", "2"]
     cmd += ["--batch-size", "1"]
     proc = subprocess.Popen(
-        cmd, env=child_env(), stderr=subprocess.PIPE, text=True, start_new_session=True
+        cmd,
+        env=child_env(),
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_as_from_a_shell,
     )
     try:
         deadline = time.monotonic() + 120
         while not finished_runs(out):
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.02)
+        state = _signal_state(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
         _, err = proc.communicate(timeout=60)
-        assert proc.returncode == 130, err
+        assert proc.returncode == 130, f"{err} (the sweep's signal state: {state})"
         assert err.strip().splitlines()[-1].startswith("oacmab: error: interrupted")
         assert "Traceback" not in err
         deadline = time.monotonic() + 20
