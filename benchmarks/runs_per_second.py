@@ -23,19 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import cpu_model  # benchmarks/_machine.py, beside this script
 from oacmab.config import parse_config
 from oacmab.runner import execute_task, make_executor, plan_tasks, run_sweep
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
 
 #: One run of the benchmark's config in a fresh interpreter (imports, compile or cache load).
 _ONE_RUN = """
@@ -117,7 +107,7 @@ def main() -> None:
 
     print(
         f"'{args.agent}', K={k}, C={c}, F={f}, T={args.horizon}, FP={args.fp_rate:g}; "
-        f"{_cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
+        f"{cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
     )
     print()
     print("| workers | executor | runs | seconds | runs/s | CPU s/run |")

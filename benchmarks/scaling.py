@@ -45,7 +45,6 @@ import datetime as _dt  # noqa: E402
 import functools  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import platform  # noqa: E402
 import socket  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
@@ -65,6 +64,7 @@ if str(_HERE) not in sys.path:  # imported by the tests: decision.py lives besid
     sys.path.insert(0, str(_HERE))
 
 import decision  # noqa: E402  (benchmarks/decision.py: the problem construction)
+from _machine import cpu_model  # noqa: E402
 from oacmab import expected_free_energy  # noqa: E402
 
 REPO = _HERE.parent
@@ -121,16 +121,6 @@ def efficiency(throughputs: dict[int, float]) -> dict[int, float]:
 def load_average() -> float:
     """The 1-minute load average, as ``uptime`` prints it."""
     return os.getloadavg()[0]
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 # ----------------------------------------------------------------------------- decisions

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
-import platform
 import statistics
 import tempfile
 import time
@@ -36,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from _machine import cpu_model  # benchmarks/_machine.py, beside this script
 from oacmab.config import parse_config
 from oacmab.reproduce.experiments import sweep_config
 from oacmab.runner import run_sweep
@@ -46,16 +46,6 @@ from oacmab.sim.lockstep import simulate_batch
 PAPER_RUNS = 1000
 PAPER_HORIZON = 1000
 AGENTS = ("aif/psda", "ts/psda")
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _timed(fn: Any) -> tuple[float, float]:
@@ -241,7 +231,7 @@ def main() -> None:
 
     print(f"## Sweeps in lockstep ({_dt.date.today().isoformat()})\n")
     print(
-        f"Machine: {os.cpu_count()} x {_cpu_model()}, shared (load average "
+        f"Machine: {os.cpu_count()} x {cpu_model()}, shared (load average "
         f"{load[0]:.1f} before, {load_after[0]:.1f} after); T = {horizon}, K=5, C=3, F=4, "
         f"agents {', '.join(AGENTS)}, FP = 0.\n"
     )
