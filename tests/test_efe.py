@@ -165,3 +165,120 @@ def test_pairwise_ranking_agreement_with_monte_carlo() -> None:
     rate = agree / total
     print(f"\npairwise ranking agreement Laplace vs MC EFE: {rate:.3f} ({agree}/{total})")
     assert rate > 0.95
+
+
+# ------------------------------------------------------------- the compiled tail (_tail.py)
+def _tail_inputs(rng: np.random.Generator, k: int, m: int, f: int):
+    """Random terms shaped as :func:`oacmab.policy.efe.mixand_outcome_terms` returns them: arm
+    a has n_a <= m real mixands (Dirichlet weights), the rest padded (log weight -inf, log C 0,
+    KL 0); log C spans e^-30 to e^1 (Laplace evidences need not stay below 1), KL >= 0."""
+    n_real = rng.integers(1, m + 1, size=k)
+    n_real[0] = m  # at least one arm without padding
+    log_w = np.full((k, m), -np.inf)
+    log_c = np.zeros((k, m, f))
+    kl = np.zeros((k, m, f))
+    for a, n in enumerate(n_real):
+        log_w[a, :n] = np.log(rng.dirichlet(np.full(n, 0.5)))
+        log_c[a, :n] = rng.uniform(-30.0, 1.0, size=(n, f))
+        kl[a, :n] = rng.exponential(2.0, size=(n, f))
+    return log_w, log_c, kl, n_real
+
+
+def _tail_direct(log_w, log_c, kl, n_real, pref, renormalize):
+    """The same quantities straight from the definitions, arm by arm, over the real mixands
+    only: q(o) = sum_u w_u C_u(o) by scipy's logsumexp, the ambiguity as the plain weighted
+    sum, the risk sum_o q(o) log(q(o) / p_ev(o))."""
+    import scipy.special
+
+    k = log_w.shape[0]
+    risk, ambiguity, q = np.empty(k), np.empty(k), np.empty((k, pref.shape[0]))
+    for a in range(k):
+        n = n_real[a]
+        log_wc = log_w[a, :n, None] + log_c[a, :n]  # (n, F)
+        log_q = scipy.special.logsumexp(log_wc, axis=0)
+        amb = -np.sum(np.exp(log_wc) * (log_c[a, :n] + kl[a, :n]))
+        if renormalize:
+            log_z = scipy.special.logsumexp(log_q)
+            log_q = log_q - log_z
+            amb = amb / np.exp(log_z)
+        q[a] = np.exp(log_q)
+        risk[a] = np.sum(q[a] * (log_q - np.log(pref)))
+        ambiguity[a] = amb
+    return risk, ambiguity, q
+
+
+@pytest.mark.parametrize("renormalize", [False, True])
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_tail_equals_direct_numpy(seed: int, renormalize: bool) -> None:
+    """efe_tail against the definitions to 1e-12 relative (each array relative to its largest
+    entry: a risk near 0 can carry the rounding of terms of order 1), padded mixands included."""
+    from oacmab.policy._tail import efe_tail
+
+    rng = np.random.default_rng(100 + seed)
+    k, m, f = int(rng.integers(1, 20)), int(rng.integers(1, 12)), int(rng.integers(2, 16))
+    log_w, log_c, kl, n_real = _tail_inputs(rng, k, m, f)
+    pref = preference(f, int(rng.integers(f)), float(rng.uniform(0.001, 0.9 / f)))
+    risk, ambiguity, q = efe_tail(log_w, log_c, kl, np.log(pref), renormalize)
+    want = _tail_direct(log_w, log_c, kl, n_real, pref, renormalize)
+    got_all = (risk, ambiguity, q, risk + ambiguity)
+    for got, ref in zip(got_all, (*want, want[0] + want[1]), strict=True):
+        assert got.shape == ref.shape
+        assert np.isfinite(got).all()
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    if renormalize:
+        np.testing.assert_allclose(q.sum(axis=1), 1.0, rtol=1e-14)
+
+
+@pytest.mark.parametrize("renormalize", [False, True])
+def test_compiled_tail_outcome_of_zero_evidence(renormalize: bool) -> None:
+    """An outcome whose log C is -inf for every mixand of an arm (a -inf peak) has q(o) = 0 and
+    adds 0 to the risk (0 log 0 = 0) and to the ambiguity: the arm's terms are those of the
+    other outcomes alone, finite (numpy's 0 * -inf would give NaN)."""
+    from oacmab.policy._tail import efe_tail
+
+    rng = np.random.default_rng(7)
+    k, m, f = 4, 3, 5
+    log_w, log_c, kl, n_real = _tail_inputs(rng, k, m, f)
+    log_c[1, :, 2] = -np.inf  # arm 1, outcome 2: no evidence from any mixand (pads included)
+    pref = preference(f, 0)
+    risk, ambiguity, q = efe_tail(log_w, log_c, kl, np.log(pref), renormalize)
+    assert np.isfinite(risk).all() and np.isfinite(ambiguity).all() and np.isfinite(q).all()
+    assert q[1, 2] == 0.0
+    keep = [0, 1, 3, 4]
+    want = _tail_direct(
+        log_w[1:2], log_c[1:2][..., keep], kl[1:2][..., keep], n_real[1:2], pref[keep],
+        renormalize,
+    )  # fmt: skip
+    np.testing.assert_allclose(risk[1], want[0][0], rtol=1e-12)
+    np.testing.assert_allclose(ambiguity[1], want[1][0], rtol=1e-12)
+    np.testing.assert_allclose(q[1, keep], want[2][0], rtol=1e-12)
+    rest = [0, 2, 3]
+    others = _tail_direct(log_w[rest], log_c[rest], kl[rest], n_real[rest], pref, renormalize)
+    for got, ref in zip((risk, ambiguity), others[:2], strict=True):
+        np.testing.assert_allclose(got[rest], ref, rtol=1e-12)
+
+
+def test_compiled_tail_is_what_efe_terms_laplace_returns() -> None:
+    """efe_terms_laplace is the solves of mixand_outcome_terms followed by efe_tail, and an
+    arm's values do not depend on the arms batched with it."""
+    from oacmab.policy._tail import efe_tail
+    from oacmab.policy.efe import efe_terms_laplace, mixand_outcome_terms
+
+    rng = np.random.default_rng(8)
+    n_context, n_labels = 2, 4
+    d = n_context * n_labels
+    mixtures = [random_mixture(rng, m, d, scale=(0.05, 1.0)) for m in (3, 1, 2, 3)]
+    xs = np.array([random_context(rng, n_context) for _ in mixtures])
+    pref = preference(n_labels, 1)
+    log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, n_labels)
+    for renormalize in (False, True):
+        terms = efe_terms_laplace(mixtures, xs, pref, renormalize=renormalize)
+        risk, ambiguity, q = efe_tail(log_w, log_c, kl, np.log(pref), renormalize)
+        np.testing.assert_array_equal(terms.risk, risk)
+        np.testing.assert_array_equal(terms.ambiguity, ambiguity)
+        np.testing.assert_array_equal(terms.q_o, q)
+        for a in range(len(mixtures)):
+            one = efe_tail(log_w[a : a + 1], log_c[a : a + 1], kl[a : a + 1], np.log(pref),
+                           renormalize)  # fmt: skip
+            np.testing.assert_array_equal(one[0], risk[a : a + 1])
+            np.testing.assert_array_equal(one[1], ambiguity[a : a + 1])

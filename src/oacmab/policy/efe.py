@@ -33,6 +33,7 @@ from .._validate import (
 )
 from ..mixture import GaussianMixture
 from ..update.laplace import logit_prior, solve_outcomes
+from ._tail import efe_tail
 
 Method = Literal["laplace", "monte_carlo"]
 
@@ -174,27 +175,11 @@ def efe_terms_laplace(
     preference: FloatArray,
     renormalize: bool = False,
 ) -> EFETerms:
-    """Unvalidated batched Algorithm 2: K mixtures (same d), xs (K, C), preference (F,)."""
+    """Unvalidated batched Algorithm 2: K mixtures (same d), xs (K, C), preference (F,).
+
+    The solves of :func:`mixand_outcome_terms`, then the compiled :func:`._tail.efe_tail`."""
     log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, preference.shape[0])
-    log_wc = log_w[:, :, None] + log_c  # (K, M, F)
-    # log_q = logsumexp(log_wc, axis=1) (K, F), the operations of oacmab._numeric.logsumexp
-    # written out, without its conversions and with the -inf guard only when needed
-    peak = log_wc.max(axis=1, keepdims=True)
-    if not np.isfinite(peak).all():
-        peak = np.where(np.isfinite(peak), peak, 0.0)
-    wc = np.exp(log_wc)
-    with np.errstate(divide="ignore"):
-        log_q = np.log(np.exp(log_wc - peak).sum(axis=1, keepdims=True))
-    log_q += peak
-    log_q = log_q[:, 0]
-    kl += log_c  # kl is this call's own array: log C + KL in place
-    ambiguity = -np.einsum("kmf,kmf->k", wc, kl)
-    if renormalize:
-        log_z = logsumexp(log_q, axis=1, keepdims=True)
-        log_q = log_q - log_z
-        ambiguity = ambiguity * np.exp(-log_z[:, 0])
-    q = np.exp(log_q)
-    risk = np.einsum("kf,kf->k", q, log_q - np.log(preference))
+    risk, ambiguity, q = efe_tail(log_w, log_c, kl, np.log(preference), bool(renormalize))
     return EFETerms(risk=risk, ambiguity=ambiguity, q_o=q)
 
 

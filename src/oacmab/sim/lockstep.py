@@ -68,6 +68,7 @@ from ..policy import (
     ThompsonSampling,
     argmin_within_tolerance,
 )
+from ..policy._tail import efe_tail
 from ..reduction import Runnalls, runnalls_reduce_batch
 from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
@@ -347,18 +348,10 @@ def _outcome_terms(
 def _efe_tail(
     log_w: FloatArray, log_c: FloatArray, kl: FloatArray, preference: FloatArray, renorm: bool
 ) -> FloatArray:
-    """The arithmetic of :func:`~oacmab.policy.efe.efe_terms_laplace` after its solves, on
-    arms of the same padded mixand count: log_w (A, M), log_c and kl (A, M, F). EFE (A,)."""
-    log_wc = log_w[:, :, None] + log_c
-    log_q = logsumexp(log_wc, axis=1)
-    wc = np.exp(log_wc)
-    ambiguity = -np.einsum("kmf,kmf->k", wc, log_c + kl)
-    if renorm:
-        log_z = logsumexp(log_q, axis=1, keepdims=True)
-        log_q = log_q - log_z
-        ambiguity = ambiguity * np.exp(-log_z[:, 0])
-    q = np.exp(log_q)
-    risk = np.einsum("kf,kf->k", q, log_q - np.log(preference))
+    """The arithmetic of :func:`~oacmab.policy.efe.efe_terms_laplace` after its solves (the
+    same compiled :func:`~oacmab.policy._tail.efe_tail`), on arms of the same padded mixand
+    count: log_w (A, M), log_c and kl (A, M, F). EFE (A,)."""
+    risk, ambiguity, _ = efe_tail(log_w, log_c, kl, np.log(preference), bool(renorm))
     return np.asarray(risk + ambiguity)
 
 
