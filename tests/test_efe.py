@@ -282,3 +282,25 @@ def test_compiled_tail_is_what_efe_terms_laplace_returns() -> None:
                            renormalize)  # fmt: skip
             np.testing.assert_array_equal(one[0], risk[a : a + 1])
             np.testing.assert_array_equal(one[1], ambiguity[a : a + 1])
+
+
+def test_mixand_outcome_terms_pads_arms_of_fewer_mixands() -> None:
+    """Arms of M_k < M mixands: their rows in order, then pads (log weight -inf, log C 0, KL
+    0); the rows are those of the arm solved alone (no padding)."""
+    from oacmab.policy.efe import mixand_outcome_terms
+
+    rng = np.random.default_rng(9)
+    n_context, n_labels = 2, 3
+    d = n_context * n_labels
+    counts = (2, 4, 1, 3)
+    mixtures = [random_mixture(rng, m, d, scale=(0.05, 1.0)) for m in counts]
+    xs = np.array([random_context(rng, n_context) for _ in mixtures])
+    log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, n_labels)
+    assert log_w.shape == (4, 4) and log_c.shape == kl.shape == (4, 4, n_labels)
+    for a, (mix, n) in enumerate(zip(mixtures, counts, strict=True)):
+        alone = mixand_outcome_terms([mix], xs[a : a + 1], n_labels)
+        np.testing.assert_array_equal(log_w[a, :n], np.log(mix.weights))
+        np.testing.assert_allclose(log_c[a, :n], alone[1][0], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(kl[a, :n], alone[2][0], rtol=1e-12, atol=1e-14)
+        assert (log_w[a, n:] == -np.inf).all()
+        assert (log_c[a, n:] == 0.0).all() and (kl[a, n:] == 0.0).all()

@@ -39,7 +39,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._validate import FloatArray
+from .._validate import FloatArray, IntArray
 from ..update._lanes import exp
 
 
@@ -110,3 +110,28 @@ def efe_tail(
         risk[k] = r
         ambiguity[k] = amb
     return risk, ambiguity, q
+
+
+@njit(cache=True, error_model="numpy")
+def pad_mixands(
+    rows_log_w: FloatArray, rows_log_c: FloatArray, rows_kl: FloatArray, n_mix: IntArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+    r"""Rows of P = sum_k M_k mixands, arms in order (log_w (P,), log_c and kl (P, F)), into
+    the padded (K, M) and (K, M, F) arrays of :func:`efe_tail`, M = max_k M_k; padded mixands
+    get log weight :math:`-\infty`, log C 0 and KL 0. ``n_mix`` (K,) holds the counts M_k."""
+    n_arms, n_labels = n_mix.shape[0], rows_log_c.shape[1]
+    m_max = 0
+    for a in range(n_arms):
+        m_max = max(m_max, n_mix[a])
+    log_w = np.full((n_arms, m_max), -np.inf)
+    log_c = np.zeros((n_arms, m_max, n_labels))
+    kl = np.zeros((n_arms, m_max, n_labels))
+    row = 0
+    for a in range(n_arms):
+        for u in range(n_mix[a]):
+            log_w[a, u] = rows_log_w[row]
+            for o in range(n_labels):
+                log_c[a, u, o] = rows_log_c[row, o]
+                kl[a, u, o] = rows_kl[row, o]
+            row += 1
+    return log_w, log_c, kl

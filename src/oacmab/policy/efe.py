@@ -33,7 +33,7 @@ from .._validate import (
 )
 from ..mixture import GaussianMixture
 from ..update.laplace import logit_prior, solve_outcomes
-from ._tail import efe_tail
+from ._tail import efe_tail, pad_mixands
 
 Method = Literal["laplace", "monte_carlo"]
 
@@ -142,31 +142,23 @@ def mixand_outcome_terms(
     r"""Per arm, mixand and outcome: log weights (K, M), :math:`\log\mathcal{C}_u(o)` and
     :math:`\mathrm{KL}_u(o)` (K, M, F), padded to M = max M_k (pads: log weight -inf, 0, 0).
 
-    K mixtures (same d), xs (K, C); K * sum_k M_k Laplace solves in one compiled call.
+    K mixtures (same d), xs (K, C); F * sum_k M_k Laplace solves in one compiled call.
     """
-    n_mix = [m.n_components for m in mixtures]
+    weights = [m.weights for m in mixtures]
+    n_mix = [w.shape[0] for w in weights]  # the mixand counts, without n_components' calls
     k, m_max = len(mixtures), max(n_mix)
     rows_log_c, rows_kl = solve_outcomes(
         [m.means for m in mixtures], [m.covs for m in mixtures], xs, n_labels
     )
     with np.errstate(divide="ignore"):
-        rows_log_w = np.log(np.concatenate([m.weights for m in mixtures]))
+        rows_log_w = np.log(np.concatenate(weights))
     if min(n_mix) == m_max:  # no padding: the rows are already in (arm, mixand) order
         return (
             rows_log_w.reshape(k, m_max),
             rows_log_c.reshape(k, m_max, n_labels),
             rows_kl.reshape(k, m_max, n_labels),
         )
-    counts = np.array(n_mix)
-    arm = np.repeat(np.arange(k), counts)
-    pos = np.arange(arm.shape[0]) - np.repeat(np.cumsum(counts) - counts, counts)
-    log_w = np.full((k, m_max), -np.inf)
-    log_c = np.zeros((k, m_max, n_labels))
-    kl = np.zeros((k, m_max, n_labels))
-    log_w[arm, pos] = rows_log_w
-    log_c[arm, pos] = rows_log_c
-    kl[arm, pos] = rows_kl
-    return log_w, log_c, kl
+    return pad_mixands(rows_log_w, rows_log_c, rows_kl, np.array(n_mix, dtype=np.int64))
 
 
 def efe_terms_laplace(
