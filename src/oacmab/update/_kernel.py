@@ -48,7 +48,7 @@ _ROUNDING_STEPS = 4
 #: Relative residual of the optimality condition accepted when Newton runs out of iterations.
 _RESIDUAL = 1e-8
 #: Problems in flight at once (rounded up to whole SIMD vectors).
-LANES = 32
+LANES = 16
 
 _CONVERGED = int(LaplaceStatus.CONVERGED)
 _PRECISION_LIMITED = int(LaplaceStatus.PRECISION_LIMITED)
@@ -89,8 +89,8 @@ def _prepare_priors(
 ) -> tuple[FloatArray, FloatArray, np.ndarray, FloatArray, FloatArray]:  # pragma: no cover
     """Prior precisions ``p0 = S0^-1`` (P, n, n), ``logdet0 = log|S0|`` (P,), ``ok`` (P,)
     (False where ``S0`` is not positive definite; degenerate priors are skipped, p0 = I), and
-    the softmax of every prior mean, the cold start of its problems: ``e0 = exp(m0 - max m0)``
-    (P, n) and ``[sum e0, logsumexp(m0)]`` (P, 2)."""
+    the softmaxes of :func:`_prior_softmax`: e0 (2, P, n), tl0 (P, 3) (the prior means', the
+    cold start of their problems, and the warm starts' shift factors)."""
     n_prior, n = s0.shape[0], s0.shape[1]
     p0 = np.empty((n_prior, n, n))
     logdet0 = np.zeros(n_prior)
@@ -141,25 +141,40 @@ def _prepare_priors(
 def _prior_softmax(
     m0: FloatArray, n_lanes: int
 ) -> tuple[FloatArray, FloatArray]:  # pragma: no cover
-    """Softmax of every row of m0 with :func:`._lanes.softmax`: e0 (P, n), [tot, lse] (P, 2)."""
+    """Softmaxes with :func:`._lanes.softmax` of every row of m0 and of every difference of
+    consecutive rows, ``dm_q = m0[q] - m0[q-1]`` (zeros for q = 0): e0 (2, P, n) holds
+    ``exp(m0[q] - max m0[q])`` and ``exp(dm_q - max dm_q)``; tl0 (P, 3) holds the first one's
+    ``[sum, logsumexp]`` and ``max dm_q``. The second serves the warm starts (see :func:`_load`)."""
     n_prior, n = m0.shape
-    e0 = np.empty((n_prior, n))
-    tl0 = np.empty((n_prior, 2))
+    e0 = np.empty((2, n_prior, n))
+    tl0 = np.empty((n_prior, 3))
     z = np.zeros((n, n_lanes))
     e = np.zeros((n, n_lanes))
     tot = np.ones(n_lanes)
     lse = np.zeros(n_lanes)
-    for q0 in range(0, n_prior, n_lanes):
-        w = min(n_lanes, n_prior - q0)
-        for l in range(w):
-            for i in range(n):
-                z[i, l] = m0[q0 + l, i]
-        ln.softmax(z, e, tot, lse, w)
-        for l in range(w):
-            for i in range(n):
-                e0[q0 + l, i] = e[i, l]
-            tl0[q0 + l, 0] = tot[l]
-            tl0[q0 + l, 1] = lse[l]
+    for part in range(2):
+        for q0 in range(0, n_prior, n_lanes):
+            w = min(n_lanes, n_prior - q0)
+            for l in range(w):
+                q = q0 + l
+                for i in range(n):
+                    if part == 0:
+                        z[i, l] = m0[q, i]
+                    else:
+                        z[i, l] = m0[q, i] - m0[q - 1, i] if q > 0 else 0.0
+            ln.softmax(z, e, tot, lse, w)
+            for l in range(w):
+                q = q0 + l
+                for i in range(n):
+                    e0[part, q, i] = e[i, l]
+                if part == 0:
+                    tl0[q, 0] = tot[l]
+                    tl0[q, 1] = lse[l]
+                else:
+                    mx = z[0, l]
+                    for i in range(1, n):
+                        mx = max(mx, z[i, l])
+                    tl0[q, 2] = mx
     return e0, tl0
 
 
@@ -218,6 +233,8 @@ def _load(
             quad += rr[0, i] * rr[1, i]
         st[_QUAD, l] = quad
         st[_NEW, l] = 1.0
+        if qs == q - 1:
+            _shifted_softmax(l, q, f, m0, e0, tl0, st, vec)
     else:
         _cold(l, q, f, m0, e0, tl0, st, vec)
 
@@ -261,12 +278,51 @@ def _cold(
         vec[_Z, i, l] = m0[q, i]
         vec[_R, i, l] = 0.0
         vec[_PR, i, l] = 0.0
-        vec[_E, i, l] = e0[q, i]
+        vec[_E, i, l] = e0[0, q, i]
     st[_TOT, l] = tl0[q, 0]
     st[_LSE, l] = tl0[q, 1]
     st[_G0, l] = tl0[q, 1] - m0[q, f]
     st[_QUAD, l] = 0.0
     st[_NEW, l] = 0.0
+
+
+@njit(**_INLINE)
+def _shifted_softmax(
+    l: int,
+    q: int,
+    f: int,
+    m0: FloatArray,
+    e0: FloatArray,
+    tl0: FloatArray,
+    st: FloatArray,
+    vec: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """The warm start of lane ``l`` without an exp, when its chain comes from prior q - 1:
+    ``z = m0[q] + (z* - m0[q-1]) = z* + dm_q``, so ``exp(z - c) = e* exp(dm_q - max dm_q)``
+    with ``c = max z* + max dm_q``, from the lane's softmax at the previous mode ``z*`` (still
+    in the lane) and the factors of :func:`_prior_softmax`: n products, one log.
+    Equal to the softmax of z to rounding. Left to :func:`_start_warm` (``_NEW``) when the
+    products might underflow; the cold start is taken if it is better, as there."""
+    n = m0.shape[1]
+    tot = 0.0
+    for i in range(n):
+        v = vec[_E, i, l] * e0[1, q, i]
+        vec[_EN, i, l] = v
+        tot += v
+    if not tot > 1e-200:
+        return
+    lse = st[_LSE, l] + tl0[q, 2] + np.log(tot / st[_TOT, l])
+    quad = st[_QUAD, l]
+    g0 = 0.5 * quad - vec[_Z, f, l] + lse
+    st[_NEW, l] = 0.0
+    if quad > 0.0 and tl0[q, 1] - m0[q, f] <= g0:
+        _cold(l, q, f, m0, e0, tl0, st, vec)
+        return
+    for i in range(n):
+        vec[_E, i, l] = vec[_EN, i, l]
+    st[_TOT, l] = tot
+    st[_LSE, l] = lse
+    st[_G0, l] = g0
 
 
 @njit(**_FLAT)
@@ -321,21 +377,10 @@ def _start_warm(
             st[_NEW, ll] = 0.0
 
 
-@njit(**_FLAT)
-def _direction(
-    st: FloatArray,
-    vec: FloatArray,
-    cnt: IntArray,
-    p0l: FloatArray,
-    hess: FloatArray,
-    dinv: FloatArray,
-    w: int,
-) -> None:  # pragma: no cover - compiled
-    """Newton direction on every lane: gradient ``S0^-1 r + p - e_f``, Hessian
-    ``S0^-1 + diag(p) - p p'`` (factored in place), ``delta = -H^-1 grad``, the decrement
-    ``-grad' delta``, the largest step ``|delta|_inf``, ``u = S0^-1 delta`` and the two inner
-    products with which ``(z - m0)' S0^-1 (z - m0)`` is updated along ``delta`` in O(F)."""
-    n, n_lanes = p0l.shape[0], p0l.shape[2]
+@njit(**_INLINE)
+def _direction_at(st, vec, cnt, p0l, hess, dinv, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_direction` with the lane stride ``n_lanes`` as an argument."""
+    n = p0l.shape[0]
     e, pr, p, grad = vec[_E], vec[_PR], vec[_P], vec[_GRAD]
     delta, u = vec[_DELTA], vec[_U]
     zero = vsplat(0.0)
@@ -354,24 +399,53 @@ def _direction(
     for c in range(0, w, VW):
         dec = zero
         step = zero
+        pd = zero
         for i in range(n):
-            d = -vload(delta, i * n_lanes + c)
-            vstore(delta, i * n_lanes + c, d)
-            dec = vfnma(vload(grad, i * n_lanes + c), d, dec)
+            at = i * n_lanes + c
+            d = -vload(delta, at)
+            vstore(delta, at, d)
+            dec = vfnma(vload(grad, at), d, dec)
+            pd = vfma(vload(p, at), d, pd)
             ad = vabs(d)
             step = where_gt(ad, step, ad, step)
         vstore(st[_DEC], c, dec)
         vstore(st[_STEP], c, step)
-    ln.sym_matvec(p0l, delta, u, w)
-    for c in range(0, w, VW):
+        # u = S0^-1 delta = H delta - W delta = -grad - p * delta + p (p' delta): O(n), not a
+        # product with S0^-1 (H delta = -grad to the solve's backward error, which is of the
+        # size of the rounding of that product)
         d_pr = zero
         d_u = zero
         for i in range(n):
-            d = vload(delta, i * n_lanes + c)
-            d_pr = vfma(d, vload(pr, i * n_lanes + c), d_pr)
-            d_u = vfma(d, vload(u, i * n_lanes + c), d_u)
+            at = i * n_lanes + c
+            d = vload(delta, at)
+            pi = vload(p, at)
+            ui = vfma(pi, pd, vfnma(pi, d, -vload(grad, at)))
+            vstore(u, at, ui)
+            d_pr = vfma(d, vload(pr, at), d_pr)
+            d_u = vfma(d, ui, d_u)
         vstore(st[_DPR], c, d_pr)
         vstore(st[_DU], c, d_u)
+
+
+@njit(**_FLAT)
+def _direction(
+    st: FloatArray,
+    vec: FloatArray,
+    cnt: IntArray,
+    p0l: FloatArray,
+    hess: FloatArray,
+    dinv: FloatArray,
+    w: int,
+) -> None:  # pragma: no cover - compiled
+    """Newton direction on every lane: gradient ``S0^-1 r + p - e_f``, Hessian
+    ``S0^-1 + diag(p) - p p'`` (factored in place), ``delta = -H^-1 grad``, the decrement
+    ``-grad' delta``, the largest step ``|delta|_inf``, ``u = S0^-1 delta`` (as
+    ``-grad - W delta``) and the two inner products with which ``(z - m0)' S0^-1 (z - m0)``
+    is updated along ``delta`` in O(F)."""
+    if p0l.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _direction_at(st, vec, cnt, p0l, hess, dinv, w, VW)
+    else:
+        _direction_at(st, vec, cnt, p0l, hess, dinv, w, p0l.shape[2])
 
 
 @njit(**_INLINE)
@@ -381,13 +455,10 @@ def _armijo(g0: float, gn: float, t: float, dec: float, slack: float) -> bool:  
     return gn <= g0 - _ARMIJO * t * dec + slack or dec <= slack
 
 
-@njit(**_FLAT)
-def _full_step_trial(
-    st: FloatArray, vec: FloatArray, cnt: IntArray, w: int
-) -> None:  # pragma: no cover
-    """The full Newton step ``zn = z + delta`` on every lane, its softmax and objective, the
-    rounding slack of the Armijo test and whether the full step passes it (``_TAKE``)."""
-    n, n_lanes = vec.shape[1], vec.shape[2]
+@njit(**_INLINE)
+def _full_step_trial_at(st, vec, cnt, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_full_step_trial` with the lane stride ``n_lanes`` as an argument."""
+    n = vec.shape[1]
     z, zn, delta = vec[_Z], vec[_ZN], vec[_DELTA]
     for c in range(0, w, VW):
         for i in range(n):
@@ -405,6 +476,18 @@ def _full_step_trial(
         st[_T, l] = 1.0
         ok = st[_OK, l] > 0.0 and _armijo(st[_G0, l], gn, 1.0, dec, slack)
         st[_TAKE, l] = 1.0 if ok else 0.0
+
+
+@njit(**_FLAT)
+def _full_step_trial(
+    st: FloatArray, vec: FloatArray, cnt: IntArray, w: int
+) -> None:  # pragma: no cover
+    """The full Newton step ``zn = z + delta`` on every lane, its softmax and objective, the
+    rounding slack of the Armijo test and whether the full step passes it (``_TAKE``)."""
+    if vec.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _full_step_trial_at(st, vec, cnt, w, VW)
+    else:
+        _full_step_trial_at(st, vec, cnt, w, vec.shape[2])
 
 
 @njit(**_FLAT)
@@ -431,11 +514,10 @@ def _backtrack(st: FloatArray, vec: FloatArray, cnt: IntArray, l: int) -> bool: 
     return False
 
 
-@njit(**_FLAT)
-def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no cover - compiled
-    """Move every lane with ``_TAKE`` to its trial point: ``z = zn``, ``r += t delta``,
-    ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``."""
-    n, n_lanes = vec.shape[1], vec.shape[2]
+@njit(**_INLINE)
+def _take_step_at(st, vec, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_take_step` with the lane stride ``n_lanes`` as an argument."""
+    n = vec.shape[1]
     z, r, pr, e = vec[_Z], vec[_R], vec[_PR], vec[_E]
     zn, en, delta, u = vec[_ZN], vec[_EN], vec[_DELTA], vec[_U]
     half, two = vsplat(0.5), vsplat(2.0)
@@ -461,6 +543,16 @@ def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no c
         for row, new in ((_TOT, _TOTN), (_LSE, _LSEN), (_G0, _GN)):
             old = vload(st[row], c)
             vstore(st[row], c, where_gt(take, half, vload(st[new], c), old))
+
+
+@njit(**_FLAT)
+def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+    """Move every lane with ``_TAKE`` to its trial point: ``z = zn``, ``r += t delta``,
+    ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``."""
+    if vec.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _take_step_at(st, vec, w, VW)
+    else:
+        _take_step_at(st, vec, w, vec.shape[2])
 
 
 @njit(**_INLINE)
@@ -773,22 +865,10 @@ def _newton_loop(
 
 
 # -------------------------------------------------------------------------- 3. summaries
-@njit(**_FLAT)
-def _mode_terms(
-    p0g: FloatArray,
-    low: FloatArray,
-    li: FloatArray,
-    dinv: FloatArray,
-    p: FloatArray,
-    ok: FloatArray,
-    ldz: FloatArray,
-    wtrace: FloatArray,
-    w: int,
-) -> None:  # pragma: no cover - compiled
-    """At the modes, with ``p0g`` holding ``S0^-1`` (lower triangle) and ``p`` the softmax:
-    the Cholesky factor ``low`` of the Hessian, ``li = L^-1``, ``ldz = log|Sz|`` and
-    ``wtrace = tr(W Sz)``."""
-    n, n_lanes = p0g.shape[0], p0g.shape[2]
+@njit(**_INLINE)
+def _mode_terms_at(p0g, low, li, dinv, p, ok, ldz, wtrace, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_mode_terms` with the lane stride ``n_lanes`` as an argument."""
+    n = p0g.shape[0]
     zero = vsplat(0.0)
     for c in range(0, w, VW):
         vstore(ok, c, vsplat(1.0))
@@ -810,6 +890,27 @@ def _mode_terms(
                 acc = vfma(vload(li, (k * n + i) * n_lanes + c), vload(p, i * n_lanes + c), acc)
             acc_w = vfnma(acc, acc, acc_w)
         vstore(wtrace, c, acc_w)
+
+
+@njit(**_FLAT)
+def _mode_terms(
+    p0g: FloatArray,
+    low: FloatArray,
+    li: FloatArray,
+    dinv: FloatArray,
+    p: FloatArray,
+    ok: FloatArray,
+    ldz: FloatArray,
+    wtrace: FloatArray,
+    w: int,
+) -> None:  # pragma: no cover - compiled
+    """At the modes, with ``p0g`` holding ``S0^-1`` (lower triangle) and ``p`` the softmax:
+    the Cholesky factor ``low`` of the Hessian, ``li = L^-1``, ``ldz = log|Sz|`` and
+    ``wtrace = tr(W Sz)``."""
+    if p0g.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _mode_terms_at(p0g, low, li, dinv, p, ok, ldz, wtrace, w, VW)
+    else:
+        _mode_terms_at(p0g, low, li, dinv, p, ok, ldz, wtrace, w, p0g.shape[2])
 
 
 @njit(**_JIT)

@@ -147,13 +147,10 @@ def lane_softmax(z: FloatArray, e: FloatArray, l: int) -> tuple[float, float]:  
     return tot, mx + np.log(tot)
 
 
-@njit(**_JIT)
-def softmax(
-    z: FloatArray, e: FloatArray, tot: FloatArray, lse: FloatArray, w: int
-) -> None:  # pragma: no cover - compiled
-    """Per lane: ``e = exp(z - max z)`` (n, L), ``tot = sum e`` and ``lse = logsumexp(z)``
-    (L,). The softmax is ``e / tot``; the largest entry of ``e`` is exactly 1."""
-    n, n_lanes = z.shape
+@njit(**_INLINE)
+def _softmax_at(z, e, tot, lse, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`softmax` with the lane stride ``n_lanes`` as an argument."""
+    n = z.shape[0]
     for c in range(0, w, VW):
         mx = vload(z, c)
         for i in range(1, n):
@@ -171,18 +168,21 @@ def softmax(
 
 
 @njit(**_JIT)
-def cholesky(
-    a: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
+def softmax(
+    z: FloatArray, e: FloatArray, tot: FloatArray, lse: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
-    """Lower Cholesky factors ``low`` (n, n, L) of ``a`` (n, n, L, lower triangle read) and
-    the reciprocals ``dinv`` (n, L) of their diagonals. ``ok`` (L,) is set to 0.0 for a lane
-    whose matrix is not positive definite (a pivot <= 0 or NaN; that lane's factor is then
-    garbage) and left as it was otherwise. ``low`` may be ``a`` (factorisation in place).
+    """Per lane: ``e = exp(z - max z)`` (n, L), ``tot = sum e`` and ``lse = logsumexp(z)``
+    (L,). The softmax is ``e / tot``; the largest entry of ``e`` is exactly 1."""
+    if z.shape[1] == VW:  # one vector of lanes: the stride a compile-time constant
+        _softmax_at(z, e, tot, lse, w, VW)
+    else:
+        _softmax_at(z, e, tot, lse, w, z.shape[1])
 
-    Column by column (left-looking): the pivot ``a_jj - sum_k L_jk^2``, then the rows below
-    it two at a time, so that each ``L_jk`` loaded serves two rows. Every product is fused
-    with its subtraction (:func:`oacmab._simd.vfnma`: one rounding), over k = 0..j-1 in order."""
-    n, n_lanes = a.shape[0], a.shape[2]
+
+@njit(**_INLINE)
+def _cholesky_at(a, low, dinv, ok, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`cholesky` with the lane stride ``n_lanes`` as an argument."""
+    n = a.shape[0]
     for c in range(0, w, VW):
         for j in range(n):
             acc = vload(a, (j * n + j) * n_lanes + c)
@@ -195,6 +195,24 @@ def cholesky(
                 i += 2
             if i < n:
                 _one_row(low, vload(a, (i * n + j) * n_lanes + c), di, i, j, n, n_lanes, c)
+
+
+@njit(**_JIT)
+def cholesky(
+    a: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """Lower Cholesky factors ``low`` (n, n, L) of ``a`` (n, n, L, lower triangle read) and
+    the reciprocals ``dinv`` (n, L) of their diagonals. ``ok`` (L,) is set to 0.0 for a lane
+    whose matrix is not positive definite (a pivot <= 0 or NaN; that lane's factor is then
+    garbage) and left as it was otherwise. ``low`` may be ``a`` (factorisation in place).
+
+    Column by column (left-looking): the pivot ``a_jj - sum_k L_jk^2``, then the rows below
+    it two at a time, so that each ``L_jk`` loaded serves two rows. Every product is fused
+    with its subtraction (:func:`oacmab._simd.vfnma`: one rounding), over k = 0..j-1 in order."""
+    if a.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _cholesky_at(a, low, dinv, ok, w, VW)
+    else:
+        _cholesky_at(a, low, dinv, ok, w, a.shape[2])
 
 
 @njit(**_INLINE)
@@ -235,14 +253,10 @@ def _one_row(low, a0, di, i, j, n, n_lanes, c):  # type: ignore[no-untyped-def] 
     vstore(low, (i * n + j) * n_lanes + c, a0 * di)
 
 
-@njit(**_JIT)
-def hessian_cholesky(
-    p0: FloatArray, p: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
-) -> None:  # pragma: no cover - compiled
-    """:func:`cholesky` of the softmax-likelihood Hessian ``H = P0 + diag(p) - p p'`` per lane,
-    its entries formed on the fly (``fl(P0_ij - p_i p_j)`` fused, plus ``p_i`` on the
-    diagonal). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be ``p0``."""
-    n, n_lanes = p0.shape[0], p0.shape[2]
+@njit(**_INLINE)
+def _hessian_cholesky_at(p0, p, low, dinv, ok, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`hessian_cholesky` with the lane stride ``n_lanes`` as an argument."""
+    n = p0.shape[0]
     for c in range(0, w, VW):
         for j in range(n):
             pj = vload(p, j * n_lanes + c)
@@ -262,12 +276,22 @@ def hessian_cholesky(
 
 
 @njit(**_JIT)
-def cho_solve(
-    low: FloatArray, dinv: FloatArray, b: FloatArray, x: FloatArray, w: int
+def hessian_cholesky(
+    p0: FloatArray, p: FloatArray, low: FloatArray, dinv: FloatArray, ok: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
-    """``x = (L L')^-1 b`` per lane: forward then back substitution (fused multiply-adds).
-    b, x (n, L); ``x`` may be ``b``."""
-    n, n_lanes = b.shape
+    """:func:`cholesky` of the softmax-likelihood Hessian ``H = P0 + diag(p) - p p'`` per lane,
+    its entries formed on the fly (``fl(P0_ij - p_i p_j)`` fused, plus ``p_i`` on the
+    diagonal). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be ``p0``."""
+    if p0.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _hessian_cholesky_at(p0, p, low, dinv, ok, w, VW)
+    else:
+        _hessian_cholesky_at(p0, p, low, dinv, ok, w, p0.shape[2])
+
+
+@njit(**_INLINE)
+def _cho_solve_at(low, dinv, b, x, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`cho_solve` with the lane stride ``n_lanes`` as an argument."""
+    n = b.shape[0]
     for c in range(0, w, VW):
         for i in range(n):
             acc = vload(b, i * n_lanes + c)
@@ -282,11 +306,21 @@ def cho_solve(
 
 
 @njit(**_JIT)
-def tri_inverse(
-    low: FloatArray, dinv: FloatArray, out: FloatArray, w: int
+def cho_solve(
+    low: FloatArray, dinv: FloatArray, b: FloatArray, x: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
-    """``out = L^-1`` per lane (lower triangular; strict upper triangle not written)."""
-    n, n_lanes = low.shape[0], low.shape[2]
+    """``x = (L L')^-1 b`` per lane: forward then back substitution (fused multiply-adds).
+    b, x (n, L); ``x`` may be ``b``."""
+    if b.shape[1] == VW:  # one vector of lanes: the stride a compile-time constant
+        _cho_solve_at(low, dinv, b, x, w, VW)
+    else:
+        _cho_solve_at(low, dinv, b, x, w, b.shape[1])
+
+
+@njit(**_INLINE)
+def _tri_inverse_at(low, dinv, out, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`tri_inverse` with the lane stride ``n_lanes`` as an argument."""
+    n = low.shape[0]
     for c in range(0, w, VW):
         for j in range(n):
             vstore(out, (j * n + j) * n_lanes + c, vload(dinv, j * n_lanes + c))
@@ -302,10 +336,20 @@ def tri_inverse(
 
 
 @njit(**_JIT)
-def gram_lower(li: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cover - compiled
-    """``out = Li' Li`` per lane, for lower-triangular ``Li`` (both triangles written). With
-    ``Li = L^-1`` this is ``(L L')^-1``."""
-    n, n_lanes = li.shape[0], li.shape[2]
+def tri_inverse(
+    low: FloatArray, dinv: FloatArray, out: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``out = L^-1`` per lane (lower triangular; strict upper triangle not written)."""
+    if low.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _tri_inverse_at(low, dinv, out, w, VW)
+    else:
+        _tri_inverse_at(low, dinv, out, w, low.shape[2])
+
+
+@njit(**_INLINE)
+def _gram_lower_at(li, out, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`gram_lower` with the lane stride ``n_lanes`` as an argument."""
+    n = li.shape[0]
     for c in range(0, w, VW):
         for i in range(n):
             for j in range(i + 1):
@@ -318,6 +362,16 @@ def gram_lower(li: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no c
                     )
                 vstore(out, (i * n + j) * n_lanes + c, acc)
                 vstore(out, (j * n + i) * n_lanes + c, acc)
+
+
+@njit(**_JIT)
+def gram_lower(li: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+    """``out = Li' Li`` per lane, for lower-triangular ``Li`` (both triangles written). With
+    ``Li = L^-1`` this is ``(L L')^-1``."""
+    if li.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
+        _gram_lower_at(li, out, w, VW)
+    else:
+        _gram_lower_at(li, out, w, li.shape[2])
 
 
 @njit(**_JIT)
@@ -344,17 +398,10 @@ def log_det(low: FloatArray, out: FloatArray, w: int) -> None:  # pragma: no cov
 _PROD_LOW, _PROD_HIGH = 1e-280, 1e280
 
 
-@njit(**_JIT)
-def log_det_from_reciprocals(
-    dinv: FloatArray, out: FloatArray, w: int
-) -> None:  # pragma: no cover - compiled
-    """``out = -2 sum_i log(1 / dinv_i) = 2 log prod_i dinv_i`` per lane: ``log det (L L')^-1``
-    from the reciprocals ``dinv`` (n, L) of a Cholesky factor's diagonal.
-
-    One log of the product (relative rounding error of the product below n ulps, so an
-    absolute error in the result below 2 n ulps) instead of n logs; a lane whose running
-    product leaves [1e-280, 1e280] (or is NaN) takes the sum of the n logs instead."""
-    n, n_lanes = dinv.shape
+@njit(**_INLINE)
+def _log_det_from_reciprocals_at(dinv, out, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`log_det_from_reciprocals` with the lane stride ``n_lanes`` as an argument."""
+    n = dinv.shape[0]
     low, high = vsplat(_PROD_LOW), vsplat(_PROD_HIGH)
     one = vsplat(1.0)
     prod = out  # the product is kept in ``out`` until the log is taken
@@ -380,10 +427,25 @@ def log_det_from_reciprocals(
 
 
 @njit(**_JIT)
-def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # pragma: no cover
-    """``y = A x`` per lane for a symmetric A (n, n, L) of which only the lower triangle is
-    read: ``y_i = sum_k A_ik x_k`` in the order k = 0..n-1, ``A_ik = A_ki`` for k > i."""
-    n, n_lanes = x.shape
+def log_det_from_reciprocals(
+    dinv: FloatArray, out: FloatArray, w: int
+) -> None:  # pragma: no cover - compiled
+    """``out = -2 sum_i log(1 / dinv_i) = 2 log prod_i dinv_i`` per lane: ``log det (L L')^-1``
+    from the reciprocals ``dinv`` (n, L) of a Cholesky factor's diagonal.
+
+    One log of the product (relative rounding error of the product below n ulps, so an
+    absolute error in the result below 2 n ulps) instead of n logs; a lane whose running
+    product leaves [1e-280, 1e280] (or is NaN) takes the sum of the n logs instead."""
+    if dinv.shape[1] == VW:  # one vector of lanes: the stride a compile-time constant
+        _log_det_from_reciprocals_at(dinv, out, w, VW)
+    else:
+        _log_det_from_reciprocals_at(dinv, out, w, dinv.shape[1])
+
+
+@njit(**_INLINE)
+def _sym_matvec_at(a, x, y, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`sym_matvec` with the lane stride ``n_lanes`` as an argument."""
+    n = x.shape[0]
     for c in range(0, w, VW):
         for i in range(n):
             acc = vsplat(0.0)
@@ -392,6 +454,16 @@ def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # 
             for k in range(i + 1, n):
                 acc = vfma(vload(a, (k * n + i) * n_lanes + c), vload(x, k * n_lanes + c), acc)
             vstore(y, i * n_lanes + c, acc)
+
+
+@njit(**_JIT)
+def sym_matvec(a: FloatArray, x: FloatArray, y: FloatArray, w: int) -> None:  # pragma: no cover
+    """``y = A x`` per lane for a symmetric A (n, n, L) of which only the lower triangle is
+    read: ``y_i = sum_k A_ik x_k`` in the order k = 0..n-1, ``A_ik = A_ki`` for k > i."""
+    if x.shape[1] == VW:  # one vector of lanes: the stride a compile-time constant
+        _sym_matvec_at(a, x, y, w, VW)
+    else:
+        _sym_matvec_at(a, x, y, w, x.shape[1])
 
 
 @njit(**_JIT)
