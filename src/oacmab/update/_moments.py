@@ -35,21 +35,21 @@ def logit_moments_into(
             m0[row, f] = s
         # s0[f, g] = sum_a x_a t_a[g], t_a[g] = sum_c Sigma[aF+f, cF+g] x_c, both sums in
         # order; the loops over g inside run along rows of Sigma (contiguous, vectorised).
+        # Indexed directly: a view per row would cost a reference-count round trip.
         for f in range(n):
-            out = s0[row, f]
             for g in range(n):
-                out[g] = 0.0
+                s0[row, f, g] = 0.0
             for a in range(n_ctx):
                 for g in range(n):
                     t[g] = 0.0
                 for c in range(n_ctx):
                     xc = x[c]
-                    src = covs[u, a * n + f, c * n : c * n + n]
+                    base = c * n
                     for g in range(n):
-                        t[g] += src[g] * xc
+                        t[g] += covs[u, a * n + f, base + g] * xc
                 xa = x[a]
                 for g in range(n):
-                    out[g] += xa * t[g]
+                    s0[row, f, g] += xa * t[g]
         for f in range(n):
             for g in range(f):
                 v = 0.5 * (s0[row, f, g] + s0[row, g, f])
