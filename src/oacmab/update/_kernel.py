@@ -385,10 +385,10 @@ def _direction_at(st, vec, cnt, p0l, hess, dinv, w, n_lanes):  # type: ignore[no
     delta, u = vec[_DELTA], vec[_U]
     zero = vsplat(0.0)
     for c in range(0, w, VW):
-        tot = vload(st[_TOT], c)
+        rtot = vsplat(1.0) / vload(st[_TOT], c)  # one division, then products
         for i in range(n):
             at = i * n_lanes + c
-            pi = vload(e, at) / tot
+            pi = vload(e, at) * rtot
             vstore(p, at, pi)
             vstore(grad, at, vload(pr, at) + pi)
         vstore(st[_OK], c, vsplat(1.0))
@@ -977,9 +977,11 @@ def _summaries(
                 for j in range(i + 1):
                     p0g[i, j, l] = p0[q, i, j]
         ln.softmax(z, e, tot, lse, w)
+        for l in range(w):
+            tot[l] = 1.0 / tot[l]
         for i in range(n):
             for l in range(w):
-                p[i, l] = e[i, l] / tot[l]
+                p[i, l] = e[i, l] * tot[l]  # the softmax, as in _direction
         _mode_terms(p0g, low, li, dinv, p, ok, ldz, wtrace, w)
         if want_cov:
             ln.gram_lower(li, szl, w)
