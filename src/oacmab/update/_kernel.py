@@ -914,6 +914,56 @@ def _mode_terms(
 
 
 @njit(**_JIT)
+def _by_prior(prior_index: IntArray, n_prior: int) -> IntArray:  # pragma: no cover - compiled
+    """The problems ordered by prior (a stable counting sort): the F outcomes of a mixand are
+    then neighbours, so that a vector of lanes holds few distinct priors."""
+    count = np.zeros(n_prior + 1, dtype=np.int64)
+    for b in range(prior_index.shape[0]):
+        count[prior_index[b] + 1] += 1
+    for q in range(n_prior):
+        count[q + 1] += count[q]
+    order = np.empty(prior_index.shape[0], dtype=np.int64)
+    for b in range(prior_index.shape[0]):
+        q = prior_index[b]
+        order[count[q]] = b
+        count[q] += 1
+    return order
+
+
+@njit(**_FLAT)
+def _fill_precisions(
+    p0: FloatArray,
+    prior_index: IntArray,
+    slot: IntArray,
+    w: int,
+    lane_at: FloatArray,
+    runs: IntArray,
+    p0g: FloatArray,
+) -> None:  # pragma: no cover - compiled
+    """Lower triangles of the prior precisions of the problems ``slot[:w]`` into the lanes of
+    ``p0g`` (n, n, L), one vector store per entry and vector of lanes: each vector is the
+    splat of its first run of lanes with one prior, blended with the splats of the next runs
+    (``lane_at`` (L,) holds 0, 1, ..., L-1; ``runs`` (2, L + 1) is scratch). Lanes past ``w``
+    repeat the last prior."""
+    n, n_lanes = p0g.shape[0], p0g.shape[2]
+    for c in range(0, w, VW):
+        n_runs = 0
+        for l in range(c, min(c + VW, w)):
+            q = prior_index[slot[l]]
+            if n_runs == 0 or runs[1, n_runs - 1] != q:
+                runs[0, n_runs] = l
+                runs[1, n_runs] = q
+                n_runs += 1
+        at = vload(lane_at, c)
+        for i in range(n):
+            for j in range(i + 1):
+                v = vsplat(p0[runs[1, 0], i, j])
+                for r in range(1, n_runs):
+                    v = where_gt(at, vsplat(runs[0, r] - 0.5), vsplat(p0[runs[1, r], i, j]), v)
+                vstore(p0g, (i * n + j) * n_lanes + c, v)
+
+
+@njit(**_JIT)
 def _summaries(
     s0: FloatArray,
     p0: FloatArray,
@@ -950,10 +1000,15 @@ def _summaries(
     ldz = np.zeros(n_lanes)
     wtrace = np.zeros(n_lanes)
     slot = np.empty(n_lanes, dtype=np.int64)
-    b = 0
-    while b < n_prob:
+    runs = np.empty((2, n_lanes + 1), dtype=np.int64)
+    lane_at = np.arange(n_lanes).astype(np.float64)
+    order = _by_prior(prior_index, p0.shape[0])
+    k = 0
+    while k < n_prob:
         w = 0
-        while b < n_prob and w < n_lanes:
+        while k < n_prob and w < n_lanes:
+            b = order[k]
+            k += 1
             code = status[b]
             if code == _DEGENERATE:
                 log_ev[b] = -np.log(n)
@@ -966,16 +1021,12 @@ def _summaries(
             else:
                 slot[w] = b
                 w += 1
-            b += 1
         if w == 0:
             continue
-        for l in range(w):  # lane by lane: contiguous reads, the indices looked up once
-            bb = slot[l]
-            q = prior_index[bb]
+        for l in range(w):
             for i in range(n):
-                z[i, l] = z_out[bb, i]
-                for j in range(i + 1):
-                    p0g[i, j, l] = p0[q, i, j]
+                z[i, l] = z_out[slot[l], i]
+        _fill_precisions(p0, prior_index, slot, w, lane_at, runs, p0g)
         ln.softmax(z, e, tot, lse, w)
         for l in range(w):
             tot[l] = 1.0 / tot[l]
