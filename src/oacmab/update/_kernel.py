@@ -654,12 +654,14 @@ def _finish(
     s0: FloatArray,
     prior_index: IntArray,
     z_out: FloatArray,
-    quad_out: FloatArray,
+    at_mode: FloatArray,
     iterations: IntArray,
     status: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
-    """Write lane ``l``'s problem out: its mode, Newton iterations, status and quadratic form;
-    an unconverged iterate is accepted if it is optimal to rounding (PRECISION_LIMITED)."""
+    """Write lane ``l``'s problem out: its mode, Newton iterations, status and, into row b of
+    ``at_mode`` (B, n + 3), ``exp(z - max z)``, its sum, logsumexp(z) and the quadratic form
+    (the summaries' softmax); an unconverged iterate is accepted if it is optimal to rounding
+    (PRECISION_LIMITED)."""
     b = cnt[_PROB, l]
     if stopped:
         status[b] = _CONVERGED
@@ -667,9 +669,13 @@ def _finish(
         q = prior_index[b]
         accept = _optimal_to_rounding(vec[_Z], m0[q], s0[q], cnt[_LAB, l], l)
         status[b] = _PRECISION_LIMITED if accept else _MAX_ITER
-    for i in range(vec.shape[1]):
+    n = vec.shape[1]
+    for i in range(n):
         z_out[b, i] = vec[_Z, i, l]
-    quad_out[b] = st[_QUAD, l]
+        at_mode[b, i] = vec[_E, i, l]
+    at_mode[b, n] = st[_TOT, l]
+    at_mode[b, n + 1] = st[_LSE, l]
+    at_mode[b, n + 2] = st[_QUAD, l]
     iterations[b] = cnt[_IT, l]
 
 
@@ -723,7 +729,7 @@ def _solve_modes(
     max_iter: int,
     n_lanes: int,
     z_out: FloatArray,
-    quad_out: FloatArray,
+    at_mode: FloatArray,
     iterations: IntArray,
     status: np.ndarray,
 ) -> None:  # pragma: no cover - compiled
@@ -737,7 +743,7 @@ def _solve_modes(
         p0l[i, i] = 1.0
     _newton_loop(
         m0, s0, degenerate, p0, e0, tl0, prior_ok, prior_index, labels, warm, tol, max_iter,
-        z_out, quad_out, iterations, status, _chain_heads(warm), np.zeros(1, dtype=np.int64),
+        z_out, at_mode, iterations, status, _chain_heads(warm), np.zeros(1, dtype=np.int64),
         np.zeros((_N_VEC, n, n_lanes)), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
         np.zeros((n, n, n_lanes)), np.ones((n, n_lanes)),
         np.zeros((2, n_lanes), dtype=np.bool_), np.zeros((2, n)),
@@ -761,7 +767,7 @@ def _newton_loop(
     tol: float,
     max_iter: int,
     z_out: FloatArray,
-    quad_out: FloatArray,
+    at_mode: FloatArray,
     iterations: IntArray,
     status: np.ndarray,
     heads: IntArray,
@@ -825,7 +831,7 @@ def _newton_loop(
             if not done:
                 continue
             _finish(
-                l, stopped, vec, st, cnt, m0, s0, prior_index, z_out, quad_out, iterations, status
+                l, stopped, vec, st, cnt, m0, s0, prior_index, z_out, at_mode, iterations, status
             )
             b = _next_problem(
                 cnt[_PROB, l],
@@ -971,7 +977,7 @@ def _summaries(
     prior_index: IntArray,
     labels: IntArray,
     z_out: FloatArray,
-    quad_out: FloatArray,
+    at_mode: FloatArray,
     status: np.ndarray,
     want_cov: bool,
     n_lanes: int,
@@ -983,14 +989,11 @@ def _summaries(
 
     ``log C = log softmax(z)_f - quad / 2 + (log|Sz| - log|S0|) / 2`` and
     ``KL = (tr(S0^-1 Sz) + quad - F + log|S0| - log|Sz|) / 2``, with
-    ``tr(S0^-1 Sz) = F - tr(W Sz)``, ``W = diag(p) - p p'``.
+    ``tr(S0^-1 Sz) = F - tr(W Sz)``, ``W = diag(p) - p p'``; ``p`` and logsumexp(z) are read
+    off ``at_mode`` (see :func:`_finish`), quad too.
     """
     n_prob, n = z_out.shape
-    z = np.zeros((n, n_lanes))
-    e = np.zeros((n, n_lanes))
     p = np.zeros((n, n_lanes))
-    tot = np.ones(n_lanes)
-    lse = np.zeros(n_lanes)
     p0g = np.zeros((n, n, n_lanes))
     low = np.zeros((n, n, n_lanes))
     li = np.zeros((n, n, n_lanes))
@@ -1023,16 +1026,12 @@ def _summaries(
                 w += 1
         if w == 0:
             continue
-        for l in range(w):
+        for l in range(w):  # the softmax at the mode, as the Newton loop left it
+            bb = slot[l]
+            rtot = 1.0 / at_mode[bb, n]
             for i in range(n):
-                z[i, l] = z_out[slot[l], i]
+                p[i, l] = at_mode[bb, i] * rtot  # as in _direction
         _fill_precisions(p0, prior_index, slot, w, lane_at, runs, p0g)
-        ln.softmax(z, e, tot, lse, w)
-        for l in range(w):
-            tot[l] = 1.0 / tot[l]
-        for i in range(n):
-            for l in range(w):
-                p[i, l] = e[i, l] * tot[l]  # the softmax, as in _direction
         _mode_terms(p0g, low, li, dinv, p, ok, ldz, wtrace, w)
         if want_cov:
             ln.gram_lower(li, szl, w)
@@ -1044,8 +1043,9 @@ def _summaries(
                 kl[bb] = np.nan
                 continue
             ld0 = logdet0[prior_index[bb]]
-            quad = quad_out[bb]
-            log_ev[bb] = (z[labels[bb], l] - lse[l]) - 0.5 * quad + 0.5 * (ldz[l] - ld0)
+            quad = at_mode[bb, n + 2]
+            log_z = z_out[bb, labels[bb]] - at_mode[bb, n + 1]
+            log_ev[bb] = log_z - 0.5 * quad + 0.5 * (ldz[l] - ld0)
             kl[bb] = 0.5 * ((n - wtrace[l]) + quad - n + ld0 - ldz[l])
             if want_cov:
                 for i in range(n):
@@ -1092,18 +1092,18 @@ def laplace_logits_kernel(
     lanes = ln.lane_count(min(n_lanes, max(n_prob, m0.shape[0])))
     p0, logdet0, prior_ok, e0, tl0 = _prepare_priors(m0, s0, degenerate, lanes)
     z_out = np.empty((n_prob, n))
-    quad_out = np.zeros(n_prob)
+    at_mode = np.zeros((n_prob, n + 3))
     iterations = np.zeros(n_prob, dtype=np.int64)
     status = np.full(n_prob, _MAX_ITER, dtype=np.int8)
     _solve_modes(
         m0, s0, degenerate, p0, e0, tl0, prior_ok, prior_index, labels, warm, tol, max_iter, lanes,
-        z_out, quad_out, iterations, status,
+        z_out, at_mode, iterations, status,
     )  # fmt: skip
     sz_out = np.empty((n_prob if want_cov else 0, n, n))
     log_ev = np.empty(n_prob)
     kl = np.empty(n_prob)
     _summaries(
-        s0, p0, logdet0, prior_index, labels, z_out, quad_out, status, want_cov, lanes,
+        s0, p0, logdet0, prior_index, labels, z_out, at_mode, status, want_cov, lanes,
         sz_out, log_ev, kl,
     )  # fmt: skip
     return z_out, sz_out, p0, log_ev, kl, iterations, status
