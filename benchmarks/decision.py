@@ -9,6 +9,11 @@ Timed: the batched ``expected_free_energy(beliefs, xs, preference)`` (one call f
 versus ``oacmab.reference.efe_loop`` called per arm (theta-space Laplace by scipy, plain loops),
 both on one thread in the same process. Both must give the same EFEs (1e-9 relative).
 
+The fast repetitions are spread over ``--loop-repeats + 1`` batches, run before, between and
+after the loop's runs, so that both implementations are timed over the same stretch of time:
+on a shared machine the speed drifts by tens of percent within seconds, and a ratio of two
+medians taken seconds apart would measure that drift too.
+
 Each repetition is timed twice: wall clock (``time.perf_counter``) and the CPU time of this
 thread (``time.thread_time``). On a shared machine the wall clock also counts the time other
 processes hold the CPU, so the targets are checked on the CPU time (the same clock for both
@@ -100,7 +105,6 @@ def _timed(fn: Any) -> tuple[Any, float, float]:
 
 
 def time_fast(beliefs: list[GaussianMixture], xs: np.ndarray, pref: np.ndarray, repeats: int):
-    expected_free_energy(beliefs, xs, pref)  # warm-up (JIT compilation, caches)
     walls, cpus = [], []
     efe = None
     for _ in range(repeats):
@@ -137,10 +141,24 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--repeats and --loop-repeats must be >= 1")
 
     limiter, thread_note = thread_limiter()
+    load_start = os.getloadavg()[0]
+    started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     with limiter:
         beliefs, xs, pref = build_problem(args.seed)
-        efe_fast, fast_wall, fast_cpu = time_fast(beliefs, xs, pref, args.repeats)
-        efe_ref, loop_wall, loop_cpu = time_loop(beliefs, xs, pref, args.loop_repeats)
+        expected_free_energy(beliefs, xs, pref)  # warm-up (JIT compilation, caches)
+        # The fast repetitions in loop_repeats + 1 batches around the loop's runs: both are
+        # timed over the same stretch of time (a shared machine's speed drifts within seconds).
+        batches = np.array_split(np.arange(args.repeats), args.loop_repeats + 1)
+        fast_wall, fast_cpu, loop_wall, loop_cpu = [], [], [], []
+        for i, batch in enumerate(batches):
+            efe_fast, walls, cpus = time_fast(beliefs, xs, pref, len(batch))
+            fast_wall += walls
+            fast_cpu += cpus
+            if i < args.loop_repeats:
+                efe_ref, walls, cpus = time_loop(beliefs, xs, pref, 1)
+                loop_wall += walls
+                loop_cpu += cpus
+    load_end = os.getloadavg()[0]
 
     def ms(values: list[float]) -> tuple[float, float]:
         return 1e3 * statistics.median(values), 1e3 * min(values)
@@ -156,7 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     same_choice = int(np.argmin(efe_fast)) == int(np.argmin(efe_ref))
 
     print(f"# One decision: K={K} arms, C={C}, F={F} (d={C * F}), M={M} mixands per arm")
-    print(f"{K * F * M} Laplace solves per decision; one thread ({thread_note})\n")
+    print(f"{K * F * M} Laplace solves per decision; one thread ({thread_note})")
+    print(
+        f"started {started}; load average (1 min) {load_start:.2f} at the start, "
+        f"{load_end:.2f} at the end\n"
+    )
     print("| implementation | runs | median CPU [ms] | min CPU [ms] | median wall [ms] |")
     print("|---|---:|---:|---:|---:|")
     print(
@@ -207,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
             "efe_fast": efe_fast.tolist(),
             "efe_loop": efe_ref.tolist(),
             "threads": thread_note,
+            "started": started,
+            "load_average_start": load_start,
+            "load_average_end": load_end,
             "python": sys.version.split()[0],
             "numpy": np.__version__,
             "machine": platform.machine(),
