@@ -24,6 +24,12 @@ SYM_TOL = 1e-8
 
 def as_float_array(value: Any, name: str, ndim: int | None = None) -> FloatArray:
     """Convert ``value`` to a finite float64 array, checking its number of dimensions."""
+    if type(value) is np.ndarray and value.dtype == np.float64:  # the common case, quickly
+        if ndim is not None and value.ndim != ndim:
+            raise ValueError(f"{name} must have {ndim} dimension(s), got shape {value.shape}")
+        if not np.isfinite(value).all():
+            raise ValueError(f"{name} must contain only finite numbers (no NaN or inf)")
+        return value
     if isinstance(value, (str, bytes)) or value is None:
         raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__}")
     try:
