@@ -39,8 +39,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .._simd import exp
 from .._validate import FloatArray, IntArray
-from ..update._lanes import exp
 
 
 @njit(cache=True, error_model="numpy")

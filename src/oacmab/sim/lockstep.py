@@ -68,7 +68,7 @@ from ..policy import (
     ThompsonSampling,
     argmin_within_tolerance,
 )
-from ..policy._tail import efe_tail
+from ..policy.efe import efe_tail
 from ..reduction import Runnalls, runnalls_reduce_batch
 from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
@@ -349,7 +349,7 @@ def _efe_tail(
     log_w: FloatArray, log_c: FloatArray, kl: FloatArray, preference: FloatArray, renorm: bool
 ) -> FloatArray:
     """The arithmetic of :func:`~oacmab.policy.efe.efe_terms_laplace` after its solves (the
-    same compiled :func:`~oacmab.policy._tail.efe_tail`), on arms of the same padded mixand
+    same compiled ``efe_tail`` of :mod:`oacmab.policy.efe`), on arms of the same padded mixand
     count: log_w (A, M), log_c and kl (A, M, F). EFE (A,)."""
     risk, ambiguity, _ = efe_tail(log_w, log_c, kl, np.log(preference), bool(renorm))
     return np.asarray(risk + ambiguity)

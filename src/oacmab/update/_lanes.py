@@ -15,20 +15,19 @@ strict upper triangle unwritten.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
 from .._simd import (
+    EXP_HIGH,
+    EXP_LOW,
     RUNTIME_FREE,
     VW,
+    exp,
+    vexp,
     vfma,
     vfnma,
     vload,
-    vpow2,
     vsplat,
     vsqrt,
     vstore,
@@ -41,93 +40,6 @@ from .._validate import FloatArray
 # taken on the array arguments of each call (two atomic operations per array per call).
 _JIT = {"cache": True, "error_model": "numpy", **RUNTIME_FREE}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
-
-
-def _bits_as_float_typing(typingctx, bits):  # type: ignore[no-untyped-def]  # pragma: no cover
-    """Reinterpret an int64 bit pattern as a float64."""
-    if bits != types.int64:
-        return None
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        return builder.bitcast(args[0], ir.DoubleType())
-
-    return types.float64(types.int64), codegen
-
-
-_bits_as_float: Any = intrinsic(_bits_as_float_typing)
-_LOG2E = 1.4426950408889634
-# ln 2 split so that k * _LN2_HI is exact for |k| < 2**21 (fdlibm's constants).
-_LN2_HI = 6.93147180369123816490e-01
-_LN2_LO = 1.90821492927058770002e-10
-# Adding and subtracting 1.5 * 2**52 rounds a double of magnitude < 2**51 to an integer.
-_SHIFTER = 6755399441055744.0
-#: Below this exp(x) < 3.3e-308 is returned as 0 (it cannot change a sum that contains 1).
-EXP_LOW = -708.0
-#: Above this exp(x) is returned as inf.
-EXP_HIGH = 709.0
-# 1 / j! for the Taylor polynomial of exp on |r| <= ln(2)/2 (truncation error < 4.2e-18).
-_C2, _C3, _C4, _C5 = 1 / 2, 1 / 6, 1 / 24, 1 / 120
-_C6, _C7, _C8, _C9 = 1 / 720, 1 / 5040, 1 / 40320, 1 / 362880
-_C10, _C11, _C12, _C13 = 1 / 3628800, 1 / 39916800, 1 / 479001600, 1 / 6227020800
-
-
-@njit(**_INLINE)
-def exp(x: float) -> float:  # pragma: no cover - compiled
-    """``exp(x)``, the scalar twin of :func:`vexp` (bitwise the same per lane).
-
-    ``exp(x) = 2^k exp(r)``, ``k = round(x / ln 2)``, ``|r| <= ln(2)/2`` (Cody-Waite reduction),
-    ``exp(r)`` by its Taylor polynomial of degree 13 (Horner). Within 1 ulp of the correctly
-    rounded value for ``EXP_LOW <= x <= EXP_HIGH`` (measured); ``exp(0) = 1`` exactly; 0 below
-    ``EXP_LOW``, inf above ``EXP_HIGH``, NaN for NaN.
-    """
-    xc = EXP_LOW if x < EXP_LOW else x
-    xc = EXP_HIGH if xc > EXP_HIGH else xc
-    kf = (xc * _LOG2E + _SHIFTER) - _SHIFTER
-    r = (xc - kf * _LN2_HI) - kf * _LN2_LO
-    poly = _C12 + r * _C13
-    poly = _C11 + r * poly
-    poly = _C10 + r * poly
-    poly = _C9 + r * poly
-    poly = _C8 + r * poly
-    poly = _C7 + r * poly
-    poly = _C6 + r * poly
-    poly = _C5 + r * poly
-    poly = _C4 + r * poly
-    poly = _C3 + r * poly
-    poly = _C2 + r * poly
-    poly = 1.0 + r * poly
-    poly = 1.0 + r * poly
-    y = poly * _bits_as_float((np.int64(kf) + 1023) << 52)
-    y = 0.0 if x < EXP_LOW else y
-    return np.inf if x > EXP_HIGH else y
-
-
-@njit(**_INLINE)
-def vexp(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
-    """:func:`exp` on a vector, lane by lane."""
-    low, high = vsplat(EXP_LOW), vsplat(EXP_HIGH)
-    xc = where_lt(x, low, low, x)
-    xc = where_gt(xc, high, high, xc)
-    shifter = vsplat(_SHIFTER)
-    kf = (xc * vsplat(_LOG2E) + shifter) - shifter
-    r = (xc - kf * vsplat(_LN2_HI)) - kf * vsplat(_LN2_LO)
-    poly = vsplat(_C12) + r * vsplat(_C13)
-    poly = vsplat(_C11) + r * poly
-    poly = vsplat(_C10) + r * poly
-    poly = vsplat(_C9) + r * poly
-    poly = vsplat(_C8) + r * poly
-    poly = vsplat(_C7) + r * poly
-    poly = vsplat(_C6) + r * poly
-    poly = vsplat(_C5) + r * poly
-    poly = vsplat(_C4) + r * poly
-    poly = vsplat(_C3) + r * poly
-    poly = vsplat(_C2) + r * poly
-    one = vsplat(1.0)
-    poly = one + r * poly
-    poly = one + r * poly
-    y = poly * vpow2(kf)
-    y = where_lt(x, low, vsplat(0.0), y)
-    return where_gt(x, high, vsplat(np.inf), y)
 
 
 @njit(**_JIT)
@@ -473,6 +385,8 @@ def lane_count(w: int) -> int:  # pragma: no cover - compiled
 
 
 __all__ = [
+    "EXP_HIGH",
+    "EXP_LOW",
     "VW",
     "cho_inverse",
     "cho_solve",
