@@ -201,8 +201,9 @@ def _load(
     """Put problem ``b`` into lane ``l``: its label and its start (its prior precision is
     copied by :func:`_copy_precisions`, for all lanes loaded in a tick at once). A cold
     start ``z = m0`` is complete here; a warm one, ``z = m0 + r`` with ``r`` the previous
-    problem's mode displacement (when ``warm[b]`` and that problem converged), is marked
-    ``_NEW`` and evaluated by :func:`_start_warm` for all new lanes at once."""
+    problem's mode displacement (when ``warm[b]`` and that problem converged), is complete
+    here too when the previous problem is of prior q - 1 (:func:`_shifted_softmax`), else
+    marked ``_NEW`` and evaluated by :func:`_start_warm` for all new lanes at once."""
     n = m0.shape[1]
     q = prior_index[b]
     f = labels[b]
