@@ -39,7 +39,9 @@ def logit_moments_into(
         for f in range(n):
             for g in range(n):
                 s0[row, f, g] = 0.0
-            for a in range(n_ctx):
+        for a in range(n_ctx):  # rows of Sigma in order (a, then f): a sequential read
+            xa = x[a]
+            for f in range(n):
                 for g in range(n):
                     t[g] = 0.0
                 for c in range(n_ctx):
@@ -47,7 +49,6 @@ def logit_moments_into(
                     base = c * n
                     for g in range(n):
                         t[g] += covs[u, a * n + f, base + g] * xc
-                xa = x[a]
                 for g in range(n):
                     s0[row, f, g] += xa * t[g]
         for f in range(n):
