@@ -38,14 +38,7 @@ def runnalls_reduce(mixture: GaussianMixture, max_components: int) -> GaussianMi
     mean and covariance. A mixture already small enough is returned unchanged.
     """
     mix = check_mixture(mixture)
-    n_max = check_max_components(max_components)
-    if mix.n_components <= n_max:
-        return mix
-    mix = mix.prune()
-    if mix.n_components <= n_max:
-        return mix
-    w, m, p, _ = runnalls_reduce_arrays(mix.weights[None], mix.means[None], mix.covs[None], n_max)
-    return GaussianMixture.unchecked(w[0], m[0], p[0])
+    return _reduce([mix], check_max_components(max_components))[0]
 
 
 def runnalls_reduce_batch(
@@ -54,7 +47,13 @@ def runnalls_reduce_batch(
     """``[runnalls_reduce(mix, max_components) for mix in mixtures]``, bit for bit, with one
     compiled call for all the mixtures of one dimension and one size (after pruning)."""
     n_max = check_max_components(max_components)
-    out = [check_mixture(mix, f"mixtures[{b}]") for b, mix in enumerate(mixtures)]
+    return _reduce([check_mixture(mix, f"mixtures[{b}]") for b, mix in enumerate(mixtures)], n_max)
+
+
+def _reduce(mixtures: list[GaussianMixture], n_max: int) -> list[GaussianMixture]:
+    """The reduction of checked mixtures: those above ``n_max`` mixands pruned, then reduced in
+    one compiled call per (size, dimension) group; the others returned as they are."""
+    out = list(mixtures)
     groups: dict[tuple[int, int], list[int]] = {}
     for b, mix in enumerate(out):
         if mix.n_components <= n_max:
