@@ -14,9 +14,9 @@ reports per site first) is served by a real uvicorn process (``oacmab serve``) o
 
 Every figure is the median over ``--repeat`` repetitions (the same server and mission). SQLite
 (WAL, synchronous=FULL) always; PostgreSQL too: a throwaway cluster is created with initdb and
-pg_ctl in a temporary directory (the Debian binaries under /usr/lib/postgresql/*/bin; fsync on,
-synchronous_commit on: as durable as SQLite FULL), or ``--pg URL`` names an empty database,
-or ``--no-pg`` skips it.
+pg_ctl in a temporary directory (:mod:`oacmab.service.pgcluster`: the Debian binaries under
+/usr/lib/postgresql/*/bin; fsync on, synchronous_commit on: as durable as SQLite FULL), or
+``--pg URL`` names an empty database, or ``--no-pg`` skips it.
 
 ``--profile`` also prints where one report's time goes: the server's timing spans
 (``OACMAB_SERVICE_SPANS``) for sequential reports (one client) and for the concurrent ones.
@@ -40,11 +40,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
-import glob
 import importlib.util
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -58,6 +56,7 @@ from typing import Any, cast
 import httpx
 import numpy as np
 
+import oacmab.service.pgcluster as pgcluster
 from oacmab.service.engine import MissionState
 from oacmab.service.mission import parse_mission
 from oacmab.service.replay import replay
@@ -90,35 +89,13 @@ def free_port() -> int:
 @contextlib.contextmanager
 def throwaway_postgres() -> Iterator[str]:
     """A fresh PostgreSQL cluster (durable settings) with an empty database; yields its URL."""
-    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
-    if not found:
-        raise SystemExit("no PostgreSQL under /usr/lib/postgresql/*/bin: give --pg URL or --no-pg")
-    bindir = Path(found[-1]).parent
-    tmp = Path(tempfile.mkdtemp(prefix="oacmab-bench-pg-"))
-    run: list[str] = []
-    if os.geteuid() == 0:  # initdb refuses root: the cluster belongs to the postgres user
-        shutil.chown(tmp, "postgres", "postgres")
-        run = ["runuser", "-u", "postgres", "--"]
-    data, port = tmp / "data", free_port()
-    initdb = [str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "-A", "trust"]
-    subprocess.run([*run, *initdb, "-E", "UTF8"], check=True, capture_output=True)
-    opts = f"-p {port} -k {tmp} -c listen_addresses=127.0.0.1 -c max_connections=100"
-    pg_ctl = [str(bindir / "pg_ctl"), "-D", str(data), "-l", str(tmp / "log"), "-w"]
-    subprocess.run([*run, *pg_ctl, "-o", opts, "start"], check=True, capture_output=True)
-    try:
-        import psycopg
-
-        with psycopg.connect(
-            f"postgresql://postgres@127.0.0.1:{port}/postgres", autocommit=True
-        ) as conn:
-            conn.execute("CREATE DATABASE bench")
-        yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/bench"
-    finally:
-        subprocess.run(
-            [*run, str(bindir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"],
-            capture_output=True,
+    if pgcluster.find_bindir() is None:
+        raise SystemExit(
+            "no PostgreSQL (initdb under /usr/lib/postgresql/*/bin or on PATH): "
+            "give --pg URL or --no-pg"
         )
-        shutil.rmtree(tmp, ignore_errors=True)
+    with pgcluster.cluster(durable=True, prefix="oacmab-bench-pg-") as pg:
+        yield pgcluster.create_database(pg.url, "bench")
 
 
 def cpu_seconds(pid: int) -> float:

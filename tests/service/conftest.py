@@ -1,23 +1,20 @@
 """Fixtures of the service tests: a throwaway PostgreSQL server, databases, a live server.
 
-PostgreSQL: the Debian package's binaries (``/usr/lib/postgresql/*/bin``); ``initdb`` refuses
-to run as root, so as root the cluster is created and run by the ``postgres`` user in a
-directory it owns. Where PostgreSQL is missing the PostgreSQL cases are skipped, except in CI
-(``CI=true`` or ``OACMAB_SERVICE_REQUIRED=1``), where that is a failure.
+PostgreSQL: a throwaway cluster of :mod:`oacmab.service.pgcluster` (the Debian package's
+binaries, ``/usr/lib/postgresql/*/bin``; as root, run by the ``postgres`` user). Where
+PostgreSQL is missing the PostgreSQL cases are skipped, except in CI (``CI=true`` or
+``OACMAB_SERVICE_REQUIRED=1``), where that is a failure.
 """
 
 from __future__ import annotations
 
 import contextlib
-import glob
 import io
 import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import uuid
 from collections.abc import Iterator
@@ -27,6 +24,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+import oacmab.service.pgcluster as pgcluster
 from oacmab.service.__main__ import main
 from oacmab.service.mission import load_mission
 from oacmab.service.store import Store
@@ -46,81 +44,20 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _pg_bin() -> Path | None:
-    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
-    if found:
-        return Path(found[-1]).parent
-    initdb = shutil.which("initdb")
-    return Path(initdb).parent if initdb else None
-
-
 @pytest.fixture(scope="session")
 def pg_server() -> Iterator[str]:
-    """A fresh PostgreSQL cluster on a free port; yields its admin URL prefix."""
-    bindir = _pg_bin()
+    """A fresh PostgreSQL cluster on a free port (fsync off); yields its admin URL prefix."""
+    bindir = pgcluster.find_bindir()
     if bindir is None:
         if required():
             pytest.fail("PostgreSQL is not installed (CI must install the postgresql package)")
         pytest.skip("PostgreSQL is not installed")
-    root = os.geteuid() == 0
-    tmp = Path(tempfile.mkdtemp(prefix="oacmab-pg-"))
-    data = tmp / "data"
-    run: list[str] = []
-    if root:
-        shutil.chown(tmp, "postgres", "postgres")
-        run = ["runuser", "-u", "postgres", "--"]
-    port = free_port()
-    subprocess.run(
-        [
-            *run,
-            str(bindir / "initdb"),
-            "-D",
-            str(data),
-            "-U",
-            "postgres",
-            "-A",
-            "trust",
-            "--no-sync",
-            "-E",
-            "UTF8",
-        ],
-        check=True,
-        capture_output=True,
-    )
-    subprocess.run(
-        [
-            *run,
-            str(bindir / "pg_ctl"),
-            "-D",
-            str(data),
-            "-l",
-            str(tmp / "log"),
-            "-w",
-            "-o",
-            f"-p {port} -k {tmp} -c listen_addresses=127.0.0.1 -c fsync=off -c max_connections=100",
-            "start",
-        ],
-        check=True,
-        capture_output=True,
-    )
-    try:
-        yield f"postgresql+psycopg://postgres@127.0.0.1:{port}"
-    finally:
-        subprocess.run(
-            [*run, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
-            capture_output=True,
-        )
-        shutil.rmtree(tmp, ignore_errors=True)
+    with pgcluster.cluster(durable=False, prefix="oacmab-pg-", bindir=bindir) as pg:
+        yield pg.url
 
 
 def new_pg_database(server: str) -> str:
-    import psycopg
-
-    name = "t_" + uuid.uuid4().hex[:10]
-    plain = server.replace("postgresql+psycopg://", "postgresql://")
-    with psycopg.connect(plain + "/postgres", autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    return f"{server}/{name}"
+    return pgcluster.create_database(server, "t_" + uuid.uuid4().hex[:10])
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
