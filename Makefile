@@ -22,7 +22,7 @@ test: venv
 lint: venv
 	$(BIN)/ruff check src tests benchmarks examples
 	$(BIN)/ruff format --check src tests benchmarks examples
-	$(BIN)/mypy src/oacmab
+	$(BIN)/mypy src/oacmab tests/service
 	$(BIN)/lint-imports
 
 # A second environment with the core only (no extras): the online-agent example runs there.

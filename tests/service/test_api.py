@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -36,7 +37,8 @@ def call(
     token: str | None,
     body: object = None,
     key: str | None = None,
-) -> tuple[int, object]:
+) -> tuple[int, Any]:
+    """The status and the decoded JSON body (Any: whatever the route answers)."""
     headers = {}
     if token is not None:
         headers["Authorization"] = f"Bearer {token}"

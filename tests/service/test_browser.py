@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import httpx
 import pytest
 
 from .conftest import LiveServer, Mission, required
 
+if TYPE_CHECKING:
+    from selenium.webdriver.chrome.webdriver import WebDriver
+
 CHROMIUM, DRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 
 
 @pytest.fixture
-def browser():  # type: ignore[no-untyped-def]
+def browser() -> Iterator[WebDriver]:
     if not (os.access(CHROMIUM, os.X_OK) and os.access(DRIVER, os.X_OK)):
         if required():
             pytest.fail("chromium and chromium-driver must be installed in CI")
@@ -44,8 +49,8 @@ def browser():  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_sign_in_report_and_see_gamma1(
     live: tuple[LiveServer, Mission],
-    browser,
-    tmp_path: Path,  # type: ignore[no-untyped-def]
+    browser: WebDriver,
+    tmp_path: Path,
 ) -> None:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as ec

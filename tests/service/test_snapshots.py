@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -190,6 +191,7 @@ def test_a_snapshot_that_disagrees_with_the_log_is_ignored(
 def test_snapshot_every_is_checked(tmp_path: Path) -> None:
     from oacmab.errors import UserError
 
-    for bad in (-1, 2.5, True):
+    bads: list[Any] = [-1, 2.5, True]  # Any: of the wrong types on purpose (checked at run time)
+    for bad in bads:
         with pytest.raises(UserError, match="snapshot_every"):
             Store(f"sqlite:///{tmp_path / 'x.db'}", snapshot_every=bad)
