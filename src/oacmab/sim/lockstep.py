@@ -68,7 +68,7 @@ from ..policy import (
     ThompsonSampling,
     argmin_within_tolerance,
 )
-from ..policy.efe import efe_tail
+from ..policy.efe import efe_tail, pad_mixands
 from ..reduction import Runnalls, runnalls_reduce_batch
 from ..update import logit_moments_into, logit_prior, solve_logits
 from .channel import ChannelNoise, downlink_steps
@@ -460,26 +460,15 @@ class _Lockstep:
                 log_w, log_c[:, None, :], kl[:, None, :], self.preference, policy.renormalize
             )
             return efe.reshape(n_runs, n_sites)
-        means, covs, xs, n_mix, m_run = self._stacked()
+        means, covs, xs, n_mix, _ = self._stacked()
         log_c, kl = _outcome_terms(means, covs, xs, n_mix, n_labels)
-        starts = np.cumsum(n_mix) - n_mix
-        weights = [b.weights for run in self.mix for b in run]
-        out = np.empty((n_runs, n_sites))
-        for m in np.unique(m_run):  # runs of one padded mixand count: the per-run shapes
-            runs = np.flatnonzero(m_run == m)
-            n_arm = runs.shape[0] * n_sites
-            lw = np.full((n_arm, m), -np.inf)
-            lc = np.zeros((n_arm, m, n_labels))
-            kk = np.zeros((n_arm, m, n_labels))
-            for i, a in enumerate((runs[:, None] * n_sites + np.arange(n_sites)).ravel()):
-                n, s = n_mix[a], starts[a]
-                with np.errstate(divide="ignore"):
-                    lw[i, :n] = np.log(weights[a])
-                lc[i, :n] = log_c[s : s + n]
-                kk[i, :n] = kl[s : s + n]
-            efe = _efe_tail(lw, lc, kk, self.preference, policy.renormalize)
-            out[runs] = efe.reshape(runs.shape[0], n_sites)
-        return out
+        with np.errstate(divide="ignore"):
+            log_w = np.log(np.concatenate([b.weights for run in self.mix for b in run]))
+        # every (run, site) padded to the largest mixand count of all: efe_tail skips padded
+        # mixands, so each site's EFE is bit for bit that of its run's own padding
+        lw, lc, kk = pad_mixands(log_w, log_c, kl, n_mix)
+        efe = _efe_tail(lw, lc, kk, self.preference, policy.renormalize)
+        return efe.reshape(n_runs, n_sites)
 
     def _ts_psi(self) -> FloatArray:
         """Thompson sampling's draws of psi (R, K), as ``ThompsonSampling.sample_psi``."""
