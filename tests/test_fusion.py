@@ -160,3 +160,18 @@ def test_update_accepts_single_gaussian() -> None:
     np.testing.assert_allclose(out.means[1], ref[0], rtol=1e-8, atol=1e-8)
     lam = np.exp(ref[2])
     np.testing.assert_allclose(gamma[0], (0.25 / 3) / (0.25 / 3 + 0.75 * lam), rtol=1e-8)
+
+
+@pytest.mark.parametrize("fp_rate", [0.0, 0.2, 0.5, 1.0])
+def test_keeps_one_gaussian_says_what_each_rule_does(fp_rate: float) -> None:
+    """The claim of ``keeps_one_gaussian`` (used by the runner's memory estimate) against
+    what a fused report does to a one-Gaussian belief."""
+    from oacmab.fusion import PSDA, NaiveFusion, NoFusion
+
+    rng = np.random.default_rng(int(10 * fp_rate))
+    d = 3 * 4
+    belief = GaussianMixture.from_gaussian(rng.normal(size=d), 2.0 * np.eye(d))
+    x = np.array([1.0, 0.0, 2.0])
+    for rule in (NoFusion(), NaiveFusion(), PSDA(fp_rate=fp_rate)):
+        post, _ = rule.update(belief, x, 2)
+        assert rule.keeps_one_gaussian() == (post.prune().n_components == 1), rule

@@ -55,6 +55,11 @@ class Fusion(Component):
         return themselves)."""
         return self
 
+    def keeps_one_gaussian(self) -> bool:
+        """Whether a positive report fused by this rule leaves a one-Gaussian belief one
+        Gaussian (so that beliefs never become mixtures). False unless a rule says so."""
+        return False
+
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
@@ -69,6 +74,9 @@ class Fusion(Component):
 class NoFusion(Fusion):
     """Reports are ignored: the belief is returned unchanged."""
 
+    def keeps_one_gaussian(self) -> bool:
+        return True
+
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
     ) -> tuple[GaussianMixture, FusionInfo]:
@@ -79,6 +87,9 @@ class NoFusion(Fusion):
 @dataclass(frozen=True)
 class NaiveFusion(Fusion):
     """Reports taken at face value: Bayes' rule on every mixand (:func:`naive_update`)."""
+
+    def keeps_one_gaussian(self) -> bool:
+        return True
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
@@ -109,6 +120,10 @@ class PSDA(Fusion):
 
     def assuming_fp_rate(self, fp_rate: float) -> PSDA:
         return dataclasses.replace(self, fp_rate=fp_rate)
+
+    def keeps_one_gaussian(self) -> bool:
+        """At FP 0 (naive fusion) or 1 (the report ignored) the mixture has one term."""
+        return self.fp_rate in (0.0, 1.0)
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False

@@ -60,29 +60,25 @@ def _find(obj: Any, name: str, default: int, depth: int = 3) -> int:
 
 
 def _single_gaussian(agent: Any, channel: Any) -> bool:
-    """Whether ``agent``'s beliefs stay one Gaussian per site: no reports, or reports fused
-    without a mixture (none or naive fusion, or PSDA assuming FP 0 or 1) from one anonymous
-    source and no negative reports. Anything else (or unknown) may grow mixtures."""
-    from oacmab.fusion import PSDA, NaiveFusion, NoFusion
+    """Whether ``agent``'s beliefs stay one Gaussian per site: no reports, or reports fused by
+    a rule whose :meth:`~oacmab.fusion.Fusion.keeps_one_gaussian` says so (none or naive
+    fusion, PSDA assuming FP 0 or 1) from one anonymous source and no negative reports.
+    Anything else (or unknown) may grow mixtures."""
+    from oacmab.fusion import Fusion, NoFusion
 
     if channel is None:
         return False
     if not getattr(channel, "enabled", True):
         return True
     fusion = getattr(agent, "fusion", None)
-    if isinstance(fusion, NoFusion):
+    if isinstance(fusion, NoFusion):  # every report ignored, negative or from any reporter
         return True
     if getattr(channel, "negative_prob", 1.0) > 0 or getattr(channel, "reporters", ()):
         return False
-    if getattr(agent, "reporter", None) is not None:
+    if getattr(agent, "reporter", None) is not None or not isinstance(fusion, Fusion):
         return False
-    if isinstance(fusion, NaiveFusion):
-        return True
-    if isinstance(fusion, PSDA):
-        assumed = getattr(agent, "assumed_fp_rate", None)
-        fp = fusion.fp_rate if assumed is None else assumed
-        return fp in (0.0, 1.0)
-    return False
+    assumed = getattr(agent, "assumed_fp_rate", None)
+    return (fusion if assumed is None else fusion.assuming_fp_rate(assumed)).keeps_one_gaussian()
 
 
 def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
