@@ -28,7 +28,7 @@ computed on its own, in a fixed order, so its values do not depend on the other 
 batch (the lockstep simulator relies on it).
 
 The :math:`K M F` exponentials :math:`w_u\mathcal{C}_u(o) / e^{\text{peak}(o)}` use the
-polynomial :func:`oacmab.update._lanes.exp` (within 1 ulp, inlined and vectorised over o; 0 below
+polynomial ``exp`` of :mod:`oacmab._simd` (within 1 ulp, inlined and vectorised over o; 0 below
 :math:`e^{-708}`, which cannot change a sum holding the peak's term 1) instead of libm's.
 """
 

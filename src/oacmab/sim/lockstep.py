@@ -349,8 +349,8 @@ def _efe_tail(
     log_w: FloatArray, log_c: FloatArray, kl: FloatArray, preference: FloatArray, renorm: bool
 ) -> FloatArray:
     """The arithmetic of :func:`~oacmab.policy.efe.efe_terms_laplace` after its solves (the
-    same compiled ``efe_tail`` of :mod:`oacmab.policy.efe`), on arms of the same padded mixand
-    count: log_w (A, M), log_c and kl (A, M, F). EFE (A,)."""
+    same compiled ``efe_tail`` of :mod:`oacmab.policy.efe`): log_w (A, M), log_c and kl
+    (A, M, F), padded mixands with log weight -inf. EFE (A,)."""
     risk, ambiguity, _ = efe_tail(log_w, log_c, kl, np.log(preference), bool(renorm))
     return np.asarray(risk + ambiguity)
 
@@ -432,15 +432,16 @@ class _Lockstep:
             true_psi=self.psi[r, t],
         )
 
-    def _stacked(self) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray]:
-        """Every (run, site) belief's mixands stacked: log_w-free rows means (P, d), covs,
-        contexts (P, C); n_mix (R*K,) and the per-run padded count M_r (R,)."""
-        n_mix = np.array([b.n_components for run in self.mix for b in run], dtype=np.int64)
-        means = np.concatenate([b.means for run in self.mix for b in run])
-        covs = np.concatenate([b.covs for run in self.mix for b in run])
+    def _stacked(self) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, FloatArray]:
+        """Every (run, site) belief's mixands stacked: rows means (P, d), covs, contexts
+        (P, C) and weights (P,); n_mix (R*K,) mixands per (run, site)."""
+        beliefs = [b for run in self.mix for b in run]
+        n_mix = np.array([b.n_components for b in beliefs], dtype=np.int64)
+        means = np.concatenate([b.means for b in beliefs])
+        covs = np.concatenate([b.covs for b in beliefs])
+        weights = np.concatenate([b.weights for b in beliefs])
         xs = np.repeat(self.contexts.reshape(-1, self.contexts.shape[-1]), n_mix, axis=0)
-        m_run = n_mix.reshape(self.n_runs, self.n_sites).max(axis=1)
-        return means, covs, xs, n_mix, m_run
+        return means, covs, xs, n_mix, weights
 
     def _efe(self) -> FloatArray:
         """EFE of every (run, site), (R, K), from one kernel call."""
@@ -460,10 +461,10 @@ class _Lockstep:
                 log_w, log_c[:, None, :], kl[:, None, :], self.preference, policy.renormalize
             )
             return efe.reshape(n_runs, n_sites)
-        means, covs, xs, n_mix, _ = self._stacked()
+        means, covs, xs, n_mix, weights = self._stacked()
         log_c, kl = _outcome_terms(means, covs, xs, n_mix, n_labels)
         with np.errstate(divide="ignore"):
-            log_w = np.log(np.concatenate([b.weights for run in self.mix for b in run]))
+            log_w = np.log(weights)
         # every (run, site) padded to the largest mixand count of all: efe_tail skips padded
         # mixands, so each site's EFE is bit for bit that of its run's own padding
         lw, lc, kk = pad_mixands(log_w, log_c, kl, n_mix)
