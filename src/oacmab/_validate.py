@@ -24,12 +24,19 @@ SYM_TOL = 1e-8
 
 def as_float_array(value: Any, name: str, ndim: int | None = None) -> FloatArray:
     """Convert ``value`` to a finite float64 array, checking its number of dimensions."""
-    if type(value) is np.ndarray and value.dtype == np.float64:  # the common case, quickly
-        if ndim is not None and value.ndim != ndim:
-            raise ValueError(f"{name} must have {ndim} dimension(s), got shape {value.shape}")
-        if not np.isfinite(value).all():
-            raise ValueError(f"{name} must contain only finite numbers (no NaN or inf)")
-        return value
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value  # the common case: no conversion to check
+    else:
+        arr = _to_float64(value, name)
+    if ndim is not None and arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must contain only finite numbers (no NaN or inf)")
+    return arr
+
+
+def _to_float64(value: Any, name: str) -> FloatArray:
+    """``value`` as a float64 array, refusing what is not an array of real numbers."""
     if isinstance(value, (str, bytes)) or value is None:
         raise TypeError(f"{name} must be an array of numbers, got {type(value).__name__}")
     try:
@@ -42,12 +49,7 @@ def as_float_array(value: Any, name: str, ndim: int | None = None) -> FloatArray
         raise TypeError(f"{name} must be an array of real numbers, got dtype {arr.dtype}")
     if np.iscomplexobj(arr):
         raise TypeError(f"{name} must be real, got a complex array")
-    arr = arr.astype(np.float64, copy=False)
-    if ndim is not None and arr.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimension(s), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must contain only finite numbers (no NaN or inf)")
-    return arr
+    return arr.astype(np.float64, copy=False)
 
 
 def check_int(value: Any, name: str, minimum: int | None = None) -> int:
