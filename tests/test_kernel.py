@@ -15,7 +15,7 @@ import pytest
 import scipy.linalg
 import scipy.special
 
-from oacmab._simd import VW
+from oacmab._simd import ALIGN, VW, lane_array
 from oacmab.update import LaplaceResult, LaplaceStatus, laplace_batch, solve_logits
 from oacmab.update import _lanes as ln
 from oacmab.update._kernel import laplace_logits_kernel
@@ -82,6 +82,61 @@ def test_cholesky_flags_matrices_that_are_not_positive_definite() -> None:
     mats[5] = np.outer(np.arange(1.0, 5.0), np.arange(1.0, 5.0))  # singular (rank 1)
     _, _, ok = _factor(_to_lanes(mats, _lanes(6)), 6)
     np.testing.assert_array_equal(ok[:6], [1.0, 1.0, 0.0, 1.0, 0.0, 0.0])
+
+
+def test_lane_array_is_filled_and_aligned_to_a_cache_line() -> None:
+    from numba import njit
+
+    @njit(cache=False)
+    def make(n: int, n_lanes: int) -> tuple:
+        return (
+            lane_array((n, n, n_lanes), 0.0),
+            lane_array((n, n_lanes), 1.5),
+            lane_array((n_lanes,), -2.0),
+        )
+
+    for n, n_lanes in ((1, VW), (12, VW), (5, 3 * VW)):
+        for _ in range(4):  # several allocations: the offset differs between them
+            cube, square, row = make(n, n_lanes)
+            for arr, shape, fill in (
+                (cube, (n, n, n_lanes), 0.0),
+                (square, (n, n_lanes), 1.5),
+                (row, (n_lanes,), -2.0),
+            ):
+                assert arr.shape == shape and arr.flags.c_contiguous and arr.flags.writeable
+                assert arr.ctypes.data % ALIGN == 0
+                assert np.all(arr == fill)
+
+
+@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("w", WIDTHS)
+def test_hessian_cholesky_matches_numpy_and_is_lane_independent(n: int, w: int) -> None:
+    """The factor of H = P0 + diag(p) - p p' (strict lower triangle and the reciprocals of
+    its diagonal) against NumPy's Cholesky of H, and each lane bitwise as when alone."""
+    rng = np.random.default_rng(100 * n + w)
+    prec = _spd_batch(rng, n, w)
+    p = rng.dirichlet(np.ones(n), size=w)
+    hess = prec + np.einsum("bi,ij->bij", p, np.eye(n)) - p[:, :, None] * p[:, None, :]
+    ref = np.linalg.cholesky(hess)
+    n_lanes = _lanes(w)
+
+    def factor(mats: np.ndarray, probs: np.ndarray, lanes: int, width: int) -> tuple:
+        low = np.zeros((n, n, lanes))
+        dinv = np.ones((n, lanes))
+        ok = np.ones(lanes)
+        ln.hessian_cholesky(_to_lanes(mats, lanes), _to_lanes(probs, lanes), low, dinv, ok, width)
+        return low, dinv, ok
+
+    low, dinv, ok = factor(prec, p, n_lanes, w)
+    assert np.all(ok[:w] == 1.0)
+    strict = np.tril(np.moveaxis(low, -1, 0)[:w], -1)
+    diag = np.einsum("bii->bi", ref)
+    np.testing.assert_allclose(strict, np.tril(ref, -1), rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_allclose(dinv[:, :w].T, 1.0 / diag, rtol=1e-12)
+    for b in range(w):
+        alone_low, alone_dinv, _ = factor(prec[b : b + 1], p[b : b + 1], _lanes(1), 1)
+        assert np.array_equal(np.tril(alone_low[..., 0], -1), strict[b])
+        assert np.array_equal(alone_dinv[:, 0], dinv[:, b])
 
 
 @pytest.mark.parametrize("n", SIZES)

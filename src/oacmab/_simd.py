@@ -349,3 +349,22 @@ def vexp(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     y = poly * vpow2(kf)
     y = where_lt(x, low, vsplat(0.0), y)
     return where_gt(x, high, vsplat(np.inf), y)
+
+
+#: Alignment of :func:`lane_array`'s data: one cache line, the width of a 512-bit register.
+ALIGN = 64
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def lane_array(shape, fill):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """A C-contiguous float64 array of ``shape`` filled with ``fill``, its data aligned to
+    :data:`ALIGN` bytes (Numba's allocator aligns to 32 only: a 512-bit load from such an
+    array straddles two cache lines and costs two)."""
+    size = 1
+    for s in shape:
+        size *= s
+    buf = np.empty(size + ALIGN // 8)
+    off = ((ALIGN - buf.ctypes.data % ALIGN) % ALIGN) // 8
+    out = buf[off : off + size].reshape(shape)
+    out[...] = fill
+    return out

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._simd import RUNTIME_FREE, VW, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
+from .._simd import RUNTIME_FREE, VW, lane_array, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
 from .._validate import FloatArray, IntArray
 from . import _lanes as ln
 from .result import LaplaceStatus
@@ -96,14 +96,14 @@ def _prepare_priors(
     logdet0 = np.zeros(n_prior)
     ok = np.ones(n_prior, dtype=np.bool_)
     e0, tl0 = _prior_softmax(m0, n_lanes)
-    low = np.zeros((n, n, n_lanes))
+    low = lane_array((n, n, n_lanes), 0.0)
     for i in range(n):
         low[i, i] = 1.0
-    work = np.zeros((n, n, n_lanes))
-    inv = np.zeros((n, n, n_lanes))
-    dinv = np.ones((n, n_lanes))
-    lane_ok = np.ones(n_lanes)
-    ld = np.zeros(n_lanes)
+    work = lane_array((n, n, n_lanes), 0.0)
+    inv = lane_array((n, n, n_lanes), 0.0)
+    dinv = lane_array((n, n_lanes), 1.0)
+    lane_ok = lane_array((n_lanes,), 1.0)
+    ld = lane_array((n_lanes,), 0.0)
     slot = np.empty(n_lanes, dtype=np.int64)
     q = 0
     while q < n_prior:
@@ -148,10 +148,10 @@ def _prior_softmax(
     n_prior, n = m0.shape
     e0 = np.empty((2, n_prior, n))
     tl0 = np.empty((n_prior, 3))
-    z = np.zeros((n, n_lanes))
-    e = np.zeros((n, n_lanes))
-    tot = np.ones(n_lanes)
-    lse = np.zeros(n_lanes)
+    z = lane_array((n, n_lanes), 0.0)
+    e = lane_array((n, n_lanes), 0.0)
+    tot = lane_array((n_lanes,), 1.0)
+    lse = lane_array((n_lanes,), 0.0)
     for part in range(2):
         for q0 in range(0, n_prior, n_lanes):
             w = min(n_lanes, n_prior - q0)
@@ -737,19 +737,19 @@ def _solve_modes(
     """Newton modes of all problems, ``n_lanes`` at a time (see the module docstring): the
     lane state, then :func:`_newton_loop`."""
     n = m0.shape[1]
-    st = np.zeros((_N_ST, n_lanes))
+    st = lane_array((_N_ST, n_lanes), 0.0)
     st[_TOT] = 1.0
-    p0l = np.zeros((n, n, n_lanes))
+    p0l = lane_array((n, n, n_lanes), 0.0)
     for i in range(n):
         p0l[i, i] = 1.0
     _newton_loop(
         m0, s0, degenerate, p0, e0, tl0, prior_ok, prior_index, labels, warm, tol, max_iter,
         z_out, at_mode, iterations, status, _chain_heads(warm), np.zeros(1, dtype=np.int64),
-        np.zeros((_N_VEC, n, n_lanes)), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
-        np.zeros((n, n, n_lanes)), np.ones((n, n_lanes)),
+        lane_array((_N_VEC, n, n_lanes), 0.0), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
+        lane_array((n, n, n_lanes), 0.0), lane_array((n, n_lanes), 1.0),
         np.zeros((2, n_lanes), dtype=np.bool_), np.zeros((2, n)),
-        np.zeros((2, n_lanes), dtype=np.int64), np.zeros((n, VW)), np.zeros((n, VW)),
-        np.ones((2, VW)), np.zeros(VW, dtype=np.int64),
+        np.zeros((2, n_lanes), dtype=np.int64), lane_array((n, VW), 0.0), lane_array((n, VW), 0.0),
+        lane_array((2, VW), 1.0), np.zeros(VW, dtype=np.int64),
     )  # fmt: skip
 
 
@@ -994,18 +994,20 @@ def _summaries(
     off ``at_mode`` (see :func:`_finish`), quad too.
     """
     n_prob, n = z_out.shape
-    p = np.zeros((n, n_lanes))
-    p0g = np.zeros((n, n, n_lanes))
-    low = np.zeros((n, n, n_lanes))
-    li = np.zeros((n, n, n_lanes))
-    szl = np.zeros((n, n, n_lanes) if want_cov else (0, 0, 0))
-    dinv = np.ones((n, n_lanes))
-    ok = np.ones(n_lanes)
-    ldz = np.zeros(n_lanes)
-    wtrace = np.zeros(n_lanes)
+    p = lane_array((n, n_lanes), 0.0)
+    p0g = lane_array((n, n, n_lanes), 0.0)
+    low = lane_array((n, n, n_lanes), 0.0)
+    li = lane_array((n, n, n_lanes), 0.0)
+    szl = lane_array((n, n, n_lanes) if want_cov else (0, 0, 0), 0.0)
+    dinv = lane_array((n, n_lanes), 1.0)
+    ok = lane_array((n_lanes,), 1.0)
+    ldz = lane_array((n_lanes,), 0.0)
+    wtrace = lane_array((n_lanes,), 0.0)
     slot = np.empty(n_lanes, dtype=np.int64)
     runs = np.empty((2, n_lanes + 1), dtype=np.int64)
-    lane_at = np.arange(n_lanes).astype(np.float64)
+    lane_at = lane_array((n_lanes,), 0.0)
+    for l in range(n_lanes):
+        lane_at[l] = l
     order = _by_prior(prior_index, p0.shape[0])
     k = 0
     while k < n_prob:
