@@ -16,7 +16,6 @@ This equals the theta-space Laplace approximation (dimension ``d = C F``) to sol
 
 from __future__ import annotations
 
-import functools
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from ..errors import ConvergenceWarning
 from ..mixture import symmetrize
 from ._kernel import LANES, laplace_logits_kernel
 from ._moments import logit_moments_into
+from ._outcomes import outcome_table
 from .domain import check_domain
 from .result import LaplaceResult, LaplaceStatus
 
@@ -36,6 +36,8 @@ from .result import LaplaceResult, LaplaceStatus
 NEWTON_TOL = 1e-10
 #: Newton iteration cap (damped Newton on this convex problem needs far fewer).
 NEWTON_MAX_ITER = 100
+
+_MAX_ITER = int(LaplaceStatus.MAX_ITER)
 
 
 @dataclass(frozen=True)
@@ -155,8 +157,9 @@ def _writable(arr: Any, dtype: Any) -> np.ndarray:
     return np.require(arr, dtype=dtype, requirements=["C", "W"])
 
 
-def _raise_or_warn(status: np.ndarray) -> None:
-    """The errors and the warning of :func:`solve_logits` (see there)."""
+def _raise_or_warn(status: np.ndarray, stacklevel: int = 4) -> None:
+    """The errors and the warning of :func:`solve_logits` (see there); ``stacklevel`` is the
+    warning's, counted from here (4: the caller of the function that called solve_logits)."""
     if status.size == 0 or int(status.max()) < LaplaceStatus.MAX_ITER:
         return  # the codes below MAX_ITER are all successes: one pass in the usual case
     if np.any(status == LaplaceStatus.PRIOR_NOT_PD):
@@ -175,7 +178,7 @@ def _raise_or_warn(status: np.ndarray) -> None:
         warnings.warn(
             f"Laplace Newton solve did not converge for {n_bad} problem(s)",
             ConvergenceWarning,
-            stacklevel=4,
+            stacklevel=stacklevel,
         )
 
 
@@ -188,43 +191,39 @@ def solve_outcomes(
     :math:`\log\mathcal{C}_u(o)` and kl (P, F) = :math:`\mathrm{KL}_u(o)` (between the logit
     posterior and prior), one row per mixand, arms in order (``P = sum_k M_k``). The logit
     prior of each mixand is computed once and shared by its F outcomes; the solve of
-    (arm k, outcome o, mixand u) starts from the mode displacement of (k, o, u - 1).
+    (arm k, outcome o, mixand u) starts from the mode displacement of (k, o, u - 1). Raises and
+    warns as :func:`solve_logits`.
     """
-    n_mix = np.array([m.shape[0] for m in means], dtype=np.int64)
-    n_prior = int(n_mix.sum())
+    n_mix = [m.shape[0] for m in means]
+    n_prior = sum(n_mix)
     m0 = np.empty((n_prior, n_labels))
     s0 = np.empty((n_prior, n_labels, n_labels))
-    degenerate = np.empty(n_prior, dtype=np.bool_)
+    arm_degenerate = np.empty(len(n_mix), dtype=np.bool_)
     start = 0
-    for mu, sig, x, m in zip(means, covs, xs, n_mix, strict=True):
-        degenerate[start : start + m] = logit_moments_into(mu, sig, x, m0, s0, start)
+    for a, (mu, sig, x, m) in enumerate(zip(means, covs, xs, n_mix, strict=True)):
+        arm_degenerate[a] = logit_moments_into(mu, sig, x, m0, s0, start)
         start += m
-    prior_index, labels, warm, flat = _outcome_problems(tuple(int(m) for m in n_mix), n_labels)
-    sol = solve_logits(m0, s0, degenerate, prior_index, labels, want_cov=False, warm=warm)
-    log_c = np.empty((n_prior, n_labels))
-    kl = np.empty((n_prior, n_labels))
-    log_c.ravel()[flat] = sol.log_evidence
-    kl.ravel()[flat] = sol.kl
+    log_c, kl, status, worst = outcome_table(
+        m0, s0, arm_degenerate, np.array(n_mix, dtype=np.int64), NEWTON_TOL, NEWTON_MAX_ITER, LANES
+    )
+    if worst >= _MAX_ITER:  # the codes below MAX_ITER are all successes
+        _raise_or_warn(status, stacklevel=3)
     return log_c, kl
 
 
-@functools.lru_cache(maxsize=64)
 def _outcome_problems(
     n_mix: tuple[int, ...], n_labels: int
 ) -> tuple[IntArray, IntArray, np.ndarray, IntArray]:
-    """The problems of :func:`solve_outcomes` for beliefs of ``n_mix`` mixands, ordered (arm,
-    outcome, mixand): chains of one (arm, outcome) over its mixands. Returns prior_index,
-    labels, warm (B,) and the flat position ``prior_index * F + label`` of each in a (P, F)
-    table; cached (a bandit asks for the same shapes at every decision), so read-only."""
+    """The problems :func:`solve_outcomes` solves (its compiled ``outcome_table`` builds the
+    same ones) for beliefs of ``n_mix`` mixands, ordered (arm, outcome, mixand): chains of one
+    (arm, outcome) over its mixands. Returns new arrays prior_index, labels, warm (B,) and the
+    flat position ``prior_index * F + label`` of each in a (P, F) table."""
     counts = np.array(n_mix, dtype=np.int64)
     first = np.repeat(np.cumsum(counts) - counts, counts * n_labels)
     within = np.concatenate([np.tile(np.arange(m, dtype=np.int64), n_labels) for m in n_mix])
     labels = np.concatenate([np.repeat(np.arange(n_labels, dtype=np.int64), m) for m in n_mix])
     prior_index = first + within
-    out = (prior_index, labels, within > 0, prior_index * n_labels + labels)
-    for arr in out:
-        arr.setflags(write=False)
-    return out
+    return prior_index, labels, within > 0, prior_index * n_labels + labels
 
 
 def lift(

@@ -1,0 +1,164 @@
+"""The glue around the compiled Laplace solves of one EFE decision.
+
+:func:`oacmab.update.laplace.solve_outcomes` runs the moments, then one compiled
+``outcome_table`` (problem list, the kernel's three phases, scatter into (P, F)). It must give
+(1) bit for bit the table of the kernel entry ``laplace_logits_kernel`` run on the problem list
+built in NumPy, (2) the log evidence and KL of one-problem-at-a-time theta-space Laplace
+updates, (3) the errors and the warning of ``solve_logits``, and (4) no state shared between
+calls that a caller could alter.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from helpers import random_spd
+from oacmab.errors import ConvergenceWarning
+from oacmab.update import LaplaceStatus, laplace_update
+from oacmab.update import laplace as lap
+from oacmab.update._kernel import LANES, laplace_logits_kernel
+from oacmab.update._moments import logit_moments_into
+from oacmab.update._outcomes import outcome_table
+
+
+def _beliefs(
+    rng: np.random.Generator, n_mix: list[int], n_ctx: int, n_labels: int, zero_arms: tuple = ()
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    d = n_ctx * n_labels
+    means = [rng.normal(size=(m, d)) for m in n_mix]
+    covs = [np.array([random_spd(rng, d, 0.7) for _ in range(m)]) for m in n_mix]
+    xs = rng.normal(size=(len(n_mix), n_ctx))
+    xs[list(zero_arms)] = 0.0
+    return means, covs, xs
+
+
+def _logit_priors(means, covs, xs, n_labels):
+    n_prior = sum(m.shape[0] for m in means)
+    m0 = np.empty((n_prior, n_labels))
+    s0 = np.empty((n_prior, n_labels, n_labels))
+    degenerate = np.empty(n_prior, dtype=bool)
+    start = 0
+    for mu, sig, x in zip(means, covs, xs, strict=True):
+        degenerate[start : start + mu.shape[0]] = logit_moments_into(mu, sig, x, m0, s0, start)
+        start += mu.shape[0]
+    return m0, s0, degenerate
+
+
+CASES = [([3, 3, 3], 2, 4, ()), ([1, 4, 2, 5], 3, 3, (1,)), ([6], 1, 5, ()), ([2, 1], 2, 2, (0, 1))]
+
+
+@pytest.mark.parametrize(("n_mix", "n_ctx", "n_labels", "zero_arms"), CASES)
+def test_outcome_table_is_the_kernel_on_the_numpy_problem_list(
+    n_mix: list[int], n_ctx: int, n_labels: int, zero_arms: tuple
+) -> None:
+    rng = np.random.default_rng(sum(n_mix) * 7 + n_labels)
+    means, covs, xs = _beliefs(rng, n_mix, n_ctx, n_labels, zero_arms)
+    m0, s0, degenerate = _logit_priors(means, covs, xs, n_labels)
+    prior_index, labels, warm, flat = lap._outcome_problems(tuple(n_mix), n_labels)
+    ref = laplace_logits_kernel(
+        m0, s0, degenerate, prior_index, labels, warm, lap.NEWTON_TOL, lap.NEWTON_MAX_ITER,
+        False, LANES,
+    )  # fmt: skip
+    arm_deg = np.array([not np.any(x) for x in xs])
+    log_c, kl, status, worst = outcome_table(
+        m0, s0, arm_deg, np.array(n_mix, dtype=np.int64), lap.NEWTON_TOL, lap.NEWTON_MAX_ITER,
+        LANES,
+    )  # fmt: skip
+    np.testing.assert_array_equal(log_c.ravel()[flat], ref[3])
+    np.testing.assert_array_equal(kl.ravel()[flat], ref[4])
+    np.testing.assert_array_equal(status, ref[6])
+    assert worst == int(ref[6].max())
+    assert log_c.shape == kl.shape == (sum(n_mix), n_labels)
+    got = lap.solve_outcomes(means, covs, xs, n_labels)
+    np.testing.assert_array_equal(got[0], log_c)
+    np.testing.assert_array_equal(got[1], kl)
+
+
+def _kl_gauss(m1, s1, m0, s0):
+    """KL(N(m1, s1) || N(m0, s0)) in NumPy."""
+    n = m0.shape[0]
+    p0 = np.linalg.inv(s0)
+    diff = m1 - m0
+    return 0.5 * (
+        np.trace(p0 @ s1)
+        + diff @ p0 @ diff
+        - n
+        + np.linalg.slogdet(s0)[1]
+        - np.linalg.slogdet(s1)[1]
+    )
+
+
+def test_solve_outcomes_against_one_theta_space_laplace_update_per_problem() -> None:
+    """Each (mixand, outcome) entry is the log evidence of laplace_update and the KL between
+    the logit images of its theta-space posterior and prior; x = 0 gives log(1/F) and 0."""
+    rng = np.random.default_rng(3)
+    n_mix, n_ctx, n_labels = [2, 1, 3], 2, 3
+    means, covs, xs = _beliefs(rng, n_mix, n_ctx, n_labels, zero_arms=(1,))
+    log_c, kl = lap.solve_outcomes(means, covs, xs, n_labels)
+    row = 0
+    for mu, sig, x in zip(means, covs, xs, strict=True):
+        a_mat = np.kron(x[None, :], np.eye(n_labels))  # z = A theta
+        for u in range(mu.shape[0]):
+            for o in range(n_labels):
+                res = laplace_update(mu[u], sig[u], x, o)
+                if not np.any(x):
+                    assert log_c[row, o] == -np.log(n_labels) and kl[row, o] == 0.0
+                    continue
+                np.testing.assert_allclose(log_c[row, o], res.log_evidence, rtol=1e-9)
+                post = (a_mat @ res.mean, a_mat @ res.cov @ a_mat.T)
+                want = _kl_gauss(*post, a_mat @ mu[u], a_mat @ sig[u] @ a_mat.T)
+                np.testing.assert_allclose(kl[row, o], want, rtol=1e-7, atol=1e-10)
+            row += 1
+
+
+def test_no_state_shared_between_calls() -> None:
+    """What one call returns (and the NumPy problem list) can be written to without changing
+    the next call's results."""
+    rng = np.random.default_rng(11)
+    means, covs, xs = _beliefs(rng, [2, 3], 2, 3)
+    first = lap.solve_outcomes(means, covs, xs, 3)
+    keep = [a.copy() for a in first]
+    for a in first:
+        a[...] = np.nan
+    for arr in lap._outcome_problems((2, 3), 3):
+        assert arr.flags.writeable
+        arr[...] = 0
+    again = lap.solve_outcomes(means, covs, xs, 3)
+    for a, b in zip(again, keep, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.shares_memory(first[0], again[0])
+
+
+def test_non_positive_definite_logit_prior_raises_as_before() -> None:
+    """A covariance singular along the context direction: the ValueError of solve_logits."""
+    rng = np.random.default_rng(2)
+    means, covs, xs = _beliefs(rng, [2, 2], 2, 3)
+    covs[1][0, :3, :] = 0.0
+    covs[1][0, :, :3] = 0.0  # Sigma's block of context feature 0 is zero
+    xs[1] = [1.0, 0.0]
+    with pytest.raises(ValueError, match=r"^cov must be positive definite: the logit covariance"):
+        lap.solve_outcomes(means, covs, xs, 3)
+
+
+def test_unconverged_solves_warn_at_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(4)
+    means, covs, xs = _beliefs(rng, [3, 2], 2, 4)
+    monkeypatch.setattr(lap, "NEWTON_MAX_ITER", 1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lap.solve_outcomes(means, covs, xs, 4)
+    assert len(caught) == 1 and caught[0].category is ConvergenceWarning
+    assert str(caught[0].message).startswith("Laplace Newton solve did not converge for ")
+    assert caught[0].filename == __file__  # stacklevel: the caller of solve_outcomes
+
+
+def test_raise_or_warn_codes() -> None:
+    ok = np.array([LaplaceStatus.CONVERGED, LaplaceStatus.DEGENERATE], dtype=np.int8)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        lap._raise_or_warn(ok)
+    with pytest.raises(FloatingPointError, match="Hessian at the mode"):
+        lap._raise_or_warn(np.array([LaplaceStatus.HESSIAN_NOT_PD, 0], dtype=np.int8))
