@@ -84,6 +84,47 @@ def test_cholesky_flags_matrices_that_are_not_positive_definite() -> None:
     np.testing.assert_array_equal(ok[:6], [1.0, 1.0, 0.0, 1.0, 0.0, 0.0])
 
 
+def test_vrsqrt_is_within_two_ulp_and_exact_outside_its_range() -> None:
+    """vrsqrt against 1/sqrt in extended precision (np.longdouble) over its whole range, and
+    IEEE 1/sqrt (inf, NaN, 0) on lanes outside it, whatever the other lanes hold."""
+    from numba import njit
+
+    from oacmab._simd import RSQRT_HIGH, RSQRT_LOW, vload, vrsqrt, vstore
+
+    @njit(cache=False)
+    def run(x: np.ndarray, out: np.ndarray) -> None:
+        for c in range(0, x.shape[0], VW):
+            vstore(out, c, vrsqrt(vload(x, c)))
+
+    rng = np.random.default_rng(7)
+    inside = np.concatenate(
+        [
+            10.0 ** rng.uniform(-300, 300, 40000),
+            rng.uniform(0.5, 4.0, 40000),
+            [RSQRT_LOW, RSQRT_HIGH, 1.0, 4.0, 2.0, 0.25],
+        ]
+    )
+    x = np.concatenate([inside, np.ones((-inside.size) % VW)])
+    out = np.empty_like(x)
+    run(x, out)
+    ref = 1.0 / np.sqrt(x.astype(np.longdouble))
+    ulp = np.abs((out - ref) / np.spacing(ref.astype(np.float64)))
+    assert float(ulp.max()) <= 2.0
+    outside = np.array([0.0, -0.0, -1.0, 1e-310, 1e-301, 1e301, np.inf, np.nan])
+    for lane, value in enumerate(outside):  # one odd lane among ordinary ones
+        y = rng.uniform(0.5, 2.0, VW)
+        y[lane % VW] = value
+        got = np.empty(VW)
+        run(y, got)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            want = 1.0 / np.sqrt(y)
+        np.testing.assert_array_equal(got[lane % VW], want[lane % VW])
+        others = np.delete(np.arange(VW), lane % VW)
+        alone = np.empty(VW)
+        run(np.where(np.arange(VW) == lane % VW, 1.0, y), alone)
+        np.testing.assert_array_equal(got[others], alone[others])  # neighbours unaffected
+
+
 def test_lane_array_is_filled_and_aligned_to_a_cache_line() -> None:
     from numba import njit
 

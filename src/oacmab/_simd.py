@@ -173,6 +173,10 @@ def _where(pred: str) -> Any:
 where_lt = _where("<")
 #: ``where_gt(a, b, x, y)``: lane-wise ``x if a > b else y``.
 where_gt = _where(">")
+#: ``where_le(a, b, x, y)``: lane-wise ``x if a <= b else y`` (False for NaN).
+where_le = _where("<=")
+#: ``where_eq(a, b, x, y)``: lane-wise ``x if a == b else y`` (False for NaN).
+where_eq = _where("==")
 
 
 def _vpow2_typing(typingctx, k):  # type: ignore[no-untyped-def]  # pragma: no cover
@@ -349,6 +353,71 @@ def vexp(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     y = poly * vpow2(kf)
     y = where_lt(x, low, vsplat(0.0), y)
     return where_gt(x, high, vsplat(np.inf), y)
+
+
+# ------------------------------------------------- reciprocal square root without the divider
+def _rsqrt_seed_typing(typingctx, x):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """A first guess of ``1 / sqrt(x)`` lane-wise for positive normal ``x``, from its bits:
+    ``_RSQRT_MAGIC - (bits(x) >> 1)`` read as a float64 (relative error below 3.5 %)."""
+    if x != f64vec:
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        bits = builder.bitcast(args[0], _IVEC)
+        half = builder.lshr(bits, ir.Constant(_IVEC, [1] * VW))
+        guess = builder.sub(ir.Constant(_IVEC, [_RSQRT_MAGIC] * VW), half)
+        return builder.bitcast(guess, _VEC)
+
+    return f64vec(f64vec), codegen
+
+
+def _any_outside_typing(typingctx, x, low, high):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """True if any lane of ``x`` is below ``low``, above ``high`` or NaN (one reduction)."""
+    if not (x == f64vec and low == f64vec and high == f64vec):
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        below = builder.fcmp_unordered("<", args[0], args[1])
+        above = builder.fcmp_unordered(">", args[0], args[2])
+        mask = builder.or_(below, above)
+        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module,
+            ir.FunctionType(ir.IntType(1), [ir.VectorType(ir.IntType(1), VW)]),
+            f"llvm.vector.reduce.or.v{VW}i1",
+        )
+        return builder.call(fn, [mask])
+
+    return types.boolean(f64vec, f64vec, f64vec), codegen
+
+
+_RSQRT_MAGIC = 0x5FE6EB50C7B537A9
+_rsqrt_seed: Any = intrinsic(_rsqrt_seed_typing)
+vany_outside: Any = intrinsic(_any_outside_typing)
+#: :func:`vrsqrt`'s range: within it no intermediate of the iteration over- or underflows.
+RSQRT_LOW, RSQRT_HIGH = 1e-300, 1e300
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def vrsqrt(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """``1 / sqrt(x)`` lane-wise, within about 1 ulp of the correctly rounded value, without
+    the divider (a 512-bit square root and division each occupy it for about 16 cycles).
+
+    From :func:`_rsqrt_seed`'s guess (relative error e0 < 0.035), four Newton steps
+    ``y <- y + y (1/2 - (x/2) y^2)`` (each squares the error: 0.035, 1.8e-3, 4.6e-6, 3.2e-11,
+    then rounding), in fused multiply-adds. Lanes outside ``[RSQRT_LOW, RSQRT_HIGH]`` (zero,
+    negative, subnormal, huge, inf, NaN) get ``1 / sqrt(x)`` with IEEE operations instead,
+    lane by lane, so a lane's result never depends on its neighbours."""
+    half = vsplat(0.5)
+    t = x * half
+    y = _rsqrt_seed(x)
+    for _ in range(4):
+        y = vfma(y, vfnma(t * y, y, half), y)
+    low, high = vsplat(RSQRT_LOW), vsplat(RSQRT_HIGH)
+    if vany_outside(x, low, high):
+        exact = vsplat(1.0) / vsqrt(x)
+        y = where_gt(x, low, y, exact)  # NaN compares False: takes the exact (NaN) value
+        y = where_gt(x, high, exact, y)
+    return y
 
 
 #: Alignment of :func:`lane_array`'s data: one cache line, the width of a 512-bit register.

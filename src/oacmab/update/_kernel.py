@@ -31,7 +31,21 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._simd import RUNTIME_FREE, VW, lane_array, vabs, vfma, vfnma, vload, vsplat, vstore, where_gt
+from .._simd import (
+    RUNTIME_FREE,
+    VW,
+    lane_array,
+    vabs,
+    vfma,
+    vfnma,
+    vload,
+    vsplat,
+    vstore,
+    where_eq,
+    where_gt,
+    where_le,
+    where_lt,
+)
 from .._validate import FloatArray, IntArray
 from . import _lanes as ln
 from .result import LaplaceStatus
@@ -62,10 +76,10 @@ _HESSIAN_NOT_PD = int(LaplaceStatus.HESSIAN_NOT_PD)
 _Z, _R, _PR, _E, _ZN, _EN, _GRAD, _DELTA, _U, _P = range(10)
 _N_VEC = 10
 (_TOT, _LSE, _G0, _QUAD, _DEC, _STEP, _DPR, _DU, _TOTN, _LSEN, _GN, _SLACK, _T, _PREV,
- _ZMAX, _OK, _TAKE, _NEW) = range(18)  # fmt: skip
-_N_ST = 18
-_PROB, _LAB, _IT, _ROUND = range(4)
-_N_CNT = 4
+ _ZMAX, _OK, _TAKE, _NEW, _ITER, _ROUNDS, _STOP, _ATTN) = range(22)  # fmt: skip
+_N_ST = 22
+_PROB, _LAB = range(2)
+_N_CNT = 2
 
 _JIT = {"cache": True, "error_model": "numpy"}
 _INLINE = {"cache": True, "error_model": "numpy", "inline": "always"}
@@ -92,7 +106,8 @@ def _prepare_priors(
     the softmaxes of :func:`_prior_softmax`: e0 (2, P, n), tl0 (P, 3) (the prior means', the
     cold start of their problems, and the warm starts' shift factors)."""
     n_prior, n = s0.shape[0], s0.shape[1]
-    p0 = np.empty((n_prior, n, n))
+    # VW entries of padding after the last precision: vector reads of a row (_load) stay inside
+    p0 = np.empty(n_prior * n * n + VW)[: n_prior * n * n].reshape((n_prior, n, n))
     logdet0 = np.zeros(n_prior)
     ok = np.ones(n_prior, dtype=np.bool_)
     e0, tl0 = _prior_softmax(m0, n_lanes)
@@ -210,8 +225,8 @@ def _load(
     # No views (vec[_Z] etc.) in per-lane code: each one costs a reference-count round trip.
     cnt[_PROB, l] = b
     cnt[_LAB, l] = f
-    cnt[_IT, l] = 0
-    cnt[_ROUND, l] = 0
+    st[_ITER, l] = 0.0
+    st[_ROUNDS, l] = 0.0
     st[_PREV, l] = 0.0
     if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
         qs = prior_index[b - 1]
@@ -220,14 +235,22 @@ def _load(
             rr[0, i] = v
             vec[_R, i, l] = v
             vec[_Z, i, l] = m0[q, i] + v
-        # S0^-1 r, each entry summed over k = 0..n-1 in order; the loop over i inside runs
-        # along a row of the symmetric p0 (contiguous, vectorised).
-        for i in range(n):
-            rr[1, i] = 0.0
-        for k in range(n):
-            rk = rr[0, k]
+        # S0^-1 r, each entry summed over k = 0..n-1 in order, along the rows of the
+        # symmetric p0: for n <= VW as one vector accumulator (a product, then a sum: the
+        # scalar loop's operations; lanes past n read the padding of p0, see
+        # _prepare_priors, and are not used), else entry by entry in memory.
+        if n <= VW:
+            acc = vsplat(0.0)
+            for k in range(n):
+                acc = acc + vload(p0, (q * n + k) * n) * vsplat(rr[0, k])
+            vstore(rr, rr.shape[1], acc)
+        else:
             for i in range(n):
-                rr[1, i] += p0[q, k, i] * rk
+                rr[1, i] = 0.0
+            for k in range(n):
+                rk = rr[0, k]
+                for i in range(n):
+                    rr[1, i] += p0[q, k, i] * rk
         quad = 0.0
         for i in range(n):
             vec[_PR, i, l] = rr[1, i]
@@ -516,12 +539,12 @@ def _backtrack(st: FloatArray, vec: FloatArray, cnt: IntArray, l: int) -> bool: 
 
 
 @njit(**_INLINE)
-def _take_step_at(st, vec, w, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
+def _take_step_at(st, vec, w, tol, max_iter, n_lanes):  # type: ignore[no-untyped-def]  # pragma: no cover
     """:func:`_take_step` with the lane stride ``n_lanes`` as an argument."""
     n = vec.shape[1]
     z, r, pr, e = vec[_Z], vec[_R], vec[_PR], vec[_E]
     zn, en, delta, u = vec[_ZN], vec[_EN], vec[_DELTA], vec[_U]
-    half, two = vsplat(0.5), vsplat(2.0)
+    zero, half, one, two = vsplat(0.0), vsplat(0.5), vsplat(1.0), vsplat(2.0)
     for c in range(0, w, VW):
         take = vload(st[_TAKE], c)
         t = vload(st[_T], c)
@@ -544,42 +567,47 @@ def _take_step_at(st, vec, w, n_lanes):  # type: ignore[no-untyped-def]  # pragm
         for row, new in ((_TOT, _TOTN), (_LSE, _LSEN), (_G0, _GN)):
             old = vload(st[row], c)
             vstore(st[row], c, where_gt(take, half, vload(st[new], c), old))
+        # The stopping rules (see _take_step), lane by lane; prev and the count of rounding
+        # steps are updated on every lane, which changes nothing on a lane that stops (its
+        # next problem resets them).
+        step = vload(st[_STEP], c)
+        prev = vload(st[_PREV], c)
+        bound = vsplat(tol) * (one + zmax)
+        fast = where_le(step * step, bound * (prev - step), one, zero)
+        conv = where_le(step, bound, one, where_lt(step, prev, fast, zero))
+        conv = where_eq(t, one, conv, zero)
+        vstore(st[_PREV], c, where_eq(t, one, step, zero))
+        at_rounding = where_le(vload(st[_DEC], c), vload(st[_SLACK], c), one, zero)
+        rounds = vload(st[_ROUNDS], c) + at_rounding
+        vstore(st[_ROUNDS], c, rounds)
+        stop = where_gt(rounds, vsplat(_ROUNDING_STEPS - 0.5), one, conv)
+        vstore(st[_STOP], c, stop)
+        it = vload(st[_ITER], c) + one
+        vstore(st[_ITER], c, it)
+        # attention: stopped, out of steps, or no step taken (stalled or not PD)
+        attn = where_gt(it, vsplat(max_iter - 0.5), one, stop)
+        vstore(st[_ATTN], c, where_lt(take, half, one, attn))
 
 
 @njit(**_FLAT)
-def _take_step(st: FloatArray, vec: FloatArray, w: int) -> None:  # pragma: no cover - compiled
+def _take_step(
+    st: FloatArray, vec: FloatArray, w: int, tol: float, max_iter: int
+) -> None:  # pragma: no cover - compiled
     """Move every lane with ``_TAKE`` to its trial point: ``z = zn``, ``r += t delta``,
-    ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``."""
+    ``S0^-1 r += t u``, the softmax, objective and quadratic form there, and ``|z|_inf``;
+    then count the iteration and set ``_STOP`` where a stopping rule is met and ``_ATTN``
+    where the lane needs the per-lane loop (stopped, at ``max_iter`` or without a step).
+
+    The stopping rules: converged after a full Newton step below the tolerance
+    ``tol (1 + |z|_inf)``, or when two full steps in a row contract so fast that the error
+    left is below it: with the rate r = s_k / s_(k-1) < 1, the remaining error is at most
+    ~ s_k r / (1 - r) (exact for linear convergence, an over-estimate for Newton's quadratic
+    one); or after ``_ROUNDING_STEPS`` steps whose decrement is at the rounding level of g
+    (the gradient's own noise floor)."""
     if vec.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
-        _take_step_at(st, vec, w, VW)
+        _take_step_at(st, vec, w, tol, max_iter, VW)
     else:
-        _take_step_at(st, vec, w, vec.shape[2])
-
-
-@njit(**_INLINE)
-def _stopped(st: FloatArray, cnt: IntArray, l: int, tol: float) -> bool:  # pragma: no cover
-    """After an accepted step on lane ``l``: whether a stopping rule is met.
-
-    Converged after a full Newton step below the tolerance, or when two full steps in a row
-    contract so fast that the error left is below it: with the rate r = s_k / s_{k-1} < 1,
-    the remaining error is at most ~ s_k r / (1 - r) (exact for linear convergence, an
-    over-estimate for Newton's quadratic one); or after several steps whose decrement is at
-    the rounding level of g (the gradient's own noise floor).
-    """
-    step = st[_STEP, l]
-    if st[_T, l] == 1.0:
-        bound = tol * (1.0 + st[_ZMAX, l])
-        prev = st[_PREV, l]
-        if step <= bound or (step < prev and step * step <= bound * (prev - step)):
-            return True
-        st[_PREV, l] = step
-    else:
-        st[_PREV, l] = 0.0
-    if st[_DEC, l] <= st[_SLACK, l]:
-        cnt[_ROUND, l] += 1
-        if cnt[_ROUND, l] >= _ROUNDING_STEPS:
-            return True
-    return False
+        _take_step_at(st, vec, w, tol, max_iter, vec.shape[2])
 
 
 @njit(**_FLAT)
@@ -677,7 +705,7 @@ def _finish(
     at_mode[b, n] = st[_TOT, l]
     at_mode[b, n + 1] = st[_LSE, l]
     at_mode[b, n + 2] = st[_QUAD, l]
-    iterations[b] = cnt[_IT, l]
+    iterations[b] = np.int64(st[_ITER, l])
 
 
 @njit(**_FLAT)
@@ -692,7 +720,7 @@ def _move_lane(
     for v in (_Z, _R, _PR, _E):
         for i in range(n):
             vec[v, i, dst] = vec[v, i, src]
-    for s in (_TOT, _LSE, _G0, _QUAD, _PREV, _NEW):
+    for s in (_TOT, _LSE, _G0, _QUAD, _PREV, _NEW, _ITER, _ROUNDS):
         st[s, dst] = st[s, src]
     for k in range(_N_CNT):
         cnt[k, dst] = cnt[k, src]
@@ -747,7 +775,7 @@ def _solve_modes(
         z_out, at_mode, iterations, status, _chain_heads(warm), np.zeros(1, dtype=np.int64),
         lane_array((_N_VEC, n, n_lanes), 0.0), st, np.zeros((_N_CNT, n_lanes), dtype=np.int64), p0l,
         lane_array((n, n, n_lanes), 0.0), lane_array((n, n_lanes), 1.0),
-        np.zeros((2, n_lanes), dtype=np.bool_), np.zeros((2, n)),
+        np.zeros((2, n_lanes), dtype=np.bool_), lane_array((2, max(n, VW)), 0.0),
         np.zeros((2, n_lanes), dtype=np.int64), lane_array((n, VW), 0.0), lane_array((n, VW), 0.0),
         lane_array((2, VW), 1.0), np.zeros(VW, dtype=np.int64),
     )  # fmt: skip
@@ -789,10 +817,10 @@ def _newton_loop(
 ) -> None:  # pragma: no cover - compiled
     """The refilled-lane Newton iterations of :func:`_solve_modes` on its lane state (no
     allocation, so without Numba's runtime: the per-lane helpers inlined here take no
-    reference counts). flags (2, L): busy, stalled (no acceptable step: stop); rr (2, n):
-    one warm start's displacement and S0^-1 times it; loaded (2, L): lanes given a new
-    problem in this tick (and their priors); zs, es, ts, warm_lanes: scratch lanes of the
-    warm starts."""
+    reference counts). flags (2, L): busy, stalled (no acceptable step: stop); rr
+    (2, max(n, VW)): one warm start's displacement and S0^-1 times it; loaded (2, L): lanes
+    given a new problem in this tick (and their priors); zs, es, ts, warm_lanes: scratch
+    lanes of the warm starts."""
     n_lanes = vec.shape[2]
     busy, stalled = flags[0], flags[1]
     w = 0
@@ -813,22 +841,23 @@ def _newton_loop(
         _direction(st, vec, cnt, p0l, hess, dinv, w)
         _full_step_trial(st, vec, cnt, w)
         for l in range(w):
-            cnt[_IT, l] += 1
             stalled[l] = False
             if st[_TAKE, l] == 0.0 and st[_OK, l] > 0.0:
                 stalled[l] = not _backtrack(st, vec, cnt, l)
-        _take_step(st, vec, w)
+        _take_step(st, vec, w, tol, max_iter)
         any_new = False
         n_loaded = 0
         for l in range(w):
             busy[l] = True
+            if st[_ATTN, l] == 0.0:  # the usual case: neither stopped nor out of steps
+                continue
             if st[_OK, l] == 0.0:  # lost positive definiteness: cannot happen for SPD S0
                 stopped, done = False, True
             elif stalled[l]:  # converged if the decrement is at the rounding level
                 stopped, done = st[_DEC, l] <= 1e4 * st[_SLACK, l], True
             else:
-                stopped = _stopped(st, cnt, l, tol)
-                done = stopped or cnt[_IT, l] >= max_iter
+                stopped = st[_STOP, l] > 0.0
+                done = stopped or st[_ITER, l] >= max_iter
             if not done:
                 continue
             _finish(

@@ -28,6 +28,7 @@ from .._simd import (
     vfma,
     vfnma,
     vload,
+    vrsqrt,
     vsplat,
     vsqrt,
     vstore,
@@ -145,6 +146,20 @@ def _pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def
 
 
 @njit(**_INLINE)
+def _reciprocal_pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_pivot` without the square root and the division: ``1 / sqrt(pivot)`` by
+    :func:`oacmab._simd.vrsqrt` into ``dinv`` only (``L_jj`` itself is not written)."""
+    for k in range(j):
+        v = vload(low, (j * n + k) * n_lanes + c)
+        acc = vfnma(v, v, acc)
+    zero = vsplat(0.0)
+    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
+    di = vrsqrt(acc)
+    vstore(dinv, j * n_lanes + c, di)
+    return di
+
+
+@njit(**_INLINE)
 def _two_rows(low, a0, a1, di, i, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
     """``L_ij`` and ``L_(i+1)j`` from their start values ``a0``, ``a1``:
     ``(a - sum_k L_ik L_jk) / L_jj``, k = 0..j-1 in order."""
@@ -173,7 +188,7 @@ def _hessian_cholesky_at(p0, p, low, dinv, ok, w, n_lanes):  # type: ignore[no-u
         for j in range(n):
             pj = vload(p, j * n_lanes + c)
             acc = vfnma(pj, pj, vload(p0, (j * n + j) * n_lanes + c)) + pj
-            di = _pivot(low, dinv, ok, acc, j, n, n_lanes, c)
+            di = _reciprocal_pivot(low, dinv, ok, acc, j, n, n_lanes, c)
             i = j + 1
             while i + 1 < n:
                 a0 = vfnma(vload(p, i * n_lanes + c), pj, vload(p0, (i * n + j) * n_lanes + c))
@@ -193,7 +208,11 @@ def hessian_cholesky(
 ) -> None:  # pragma: no cover - compiled
     """:func:`cholesky` of the softmax-likelihood Hessian ``H = P0 + diag(p) - p p'`` per lane,
     its entries formed on the fly (``fl(P0_ij - p_i p_j)`` fused, plus ``p_i`` on the
-    diagonal). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be ``p0``."""
+    diagonal). p0 (n, n, L) lower triangle read, p (n, L); ``low`` must not be ``p0``.
+
+    Only the strict lower triangle of ``low`` is written: the factor's diagonal is used
+    through ``dinv``, computed as ``1 / sqrt(pivot)`` by :func:`oacmab._simd.vrsqrt` (within
+    about 1 ulp; no square root or division, which made a third of this function's time)."""
     if p0.shape[2] == VW:  # one vector of lanes: the stride a compile-time constant
         _hessian_cholesky_at(p0, p, low, dinv, ok, w, VW)
     else:
