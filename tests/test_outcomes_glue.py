@@ -162,3 +162,79 @@ def test_raise_or_warn_codes() -> None:
         lap._raise_or_warn(ok)
     with pytest.raises(FloatingPointError, match="Hessian at the mode"):
         lap._raise_or_warn(np.array([LaplaceStatus.HESSIAN_NOT_PD, 0], dtype=np.int8))
+
+
+# ------------------------------------------------------------------ the validation fast paths
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({3: np.nan}, "preference must contain only finite numbers"),
+        ({3: np.inf}, "preference must contain only finite numbers"),
+        ({3: -np.inf}, "preference must contain only finite numbers"),
+        ({3: 0.0}, r"preference must be strictly positive .* got min np.float64\(0.0\)"),
+        ({3: -0.0}, r"preference must be strictly positive .* got min np.float64\(-0.0\)"),
+        ({0: 0.5}, "preference must sum to 1"),
+        ({0: 1e308, 1: 1e308}, "preference must sum to 1"),
+        ({0: 1e308, 1: np.inf}, "preference must contain only finite numbers"),
+        ({0: -1e308, 1: -1e308}, "preference must be strictly positive"),
+    ],
+)
+def test_check_preference_errors_of_float64_vectors(change: dict, message: str) -> None:
+    from oacmab._validate import check_preference
+
+    pref = np.full(5, 0.2)
+    for i, v in change.items():
+        pref[i] = v
+    for n_labels in (5, None):
+        outcomes = []
+        for arg in (pref, pref.tolist()):  # the float64 fast path, the general path
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                with pytest.raises(ValueError, match=message) as err:
+                    check_preference(arg, n_labels)
+            outcomes.append((str(err.value), [str(w.message) for w in caught]))
+        assert outcomes[0] == outcomes[1]  # the same error, the same warnings
+
+
+def test_check_preference_value_is_that_of_the_general_path() -> None:
+    """float64 vectors (the fast path) and lists or float32 (the general one) give the same
+    bits: the vector divided by its sum."""
+    from oacmab._validate import check_preference
+
+    rng = np.random.default_rng(8)
+    for n in (2, 3, 12, 40):
+        pref = rng.random(n) + 0.01
+        pref /= pref.sum()
+        pref[0] *= 1 + 5e-7  # within the tolerance, so the division changes bits
+        got = check_preference(pref, n)
+        assert got is not pref
+        np.testing.assert_array_equal(got, pref / float(pref.sum()))
+        np.testing.assert_array_equal(got, check_preference(pref.tolist(), n))
+    with pytest.raises(ValueError, match="length F = 4"):
+        check_preference(np.full(5, 0.2), 4)
+    with pytest.raises(ValueError, match="at least 2 entries"):
+        check_preference(np.ones(1))
+
+
+def test_efe_accepts_tuples_and_subclasses_like_lists() -> None:
+    from helpers import preference, random_mixture
+    from oacmab import GaussianMixture, expected_free_energy
+
+    class Belief(GaussianMixture):
+        pass
+
+    rng = np.random.default_rng(6)
+    mixtures = [random_mixture(rng, 2, 6, scale=0.5) for _ in range(3)]
+    sub = Belief(mixtures[1].weights, mixtures[1].means, mixtures[1].covs)
+    xs = rng.normal(size=(3, 2))
+    pref = preference(3)
+    want = expected_free_energy(mixtures, xs, pref)
+    np.testing.assert_array_equal(expected_free_energy(tuple(mixtures), xs, pref), want)
+    np.testing.assert_array_equal(
+        expected_free_energy([mixtures[0], sub, mixtures[2]], xs, pref), want
+    )
+    with pytest.raises(TypeError, match=r"mixtures\[2\] must be a GaussianMixture, got int"):
+        expected_free_energy([mixtures[0], sub, 3], xs, pref)  # type: ignore[list-item]
+    with pytest.raises(ValueError, match=r"same dimension d, got \[4, 6\]"):
+        other = random_mixture(rng, 1, 4)
+        expected_free_energy([mixtures[0], sub, other], xs, pref)

@@ -114,6 +114,17 @@ def check_weights(weights: FloatArray, name: str = "weights") -> None:
 
 def check_preference(preference: Any, n_labels: int | None = None) -> FloatArray:
     """The evolutionary prior ``p_ev(o)``: a strictly positive probability vector ``(F,)``."""
+    if (
+        type(preference) is np.ndarray
+        and preference.dtype == np.float64
+        and preference.ndim == 1
+        and preference.shape[0] >= 2
+        and (n_labels is None or preference.shape[0] == n_labels)
+    ):  # the common case: all entries in (0, 1] (so finite, and their sum cannot overflow)
+        if np.minimum.reduce(preference) > 0 and np.maximum.reduce(preference) <= 1.0:
+            total = float(preference.sum())
+            if abs(total - 1.0) <= SUM_TOL:
+                return preference / total
     pref = as_float_array(preference, "preference", ndim=1)
     if n_labels is not None and pref.shape[0] != n_labels:
         raise ValueError(

@@ -101,23 +101,36 @@ def _stack(mixtures: Sequence[GaussianMixture]) -> tuple[FloatArray, FloatArray,
     return log_w, means, covs
 
 
+#: the types of a batch whose dimensions :func:`_validate` reads off ``means`` directly
+_PLAIN = {GaussianMixture}
+
+
 def _validate(
     mixtures: Any, xs: Any, preference: Any
 ) -> tuple[list[GaussianMixture], FloatArray, FloatArray, bool]:
     single = isinstance(mixtures, GaussianMixture)
-    mix_list = [mixtures] if single else mixtures
-    if isinstance(mix_list, (str, bytes)) or not isinstance(mix_list, Sequence):
+    if single:
+        mix_list = [mixtures]
+    elif type(mixtures) is list or type(mixtures) is tuple:
+        mix_list = list(mixtures)
+    elif isinstance(mixtures, (str, bytes)) or not isinstance(mixtures, Sequence):
         raise TypeError(
             "mixture must be a GaussianMixture or a sequence of K GaussianMixture beliefs, "
             f"got {type(mixtures).__name__}"
         )
-    mix_list = list(mix_list)
+    else:
+        mix_list = list(mixtures)
     if not mix_list:
         raise ValueError("mixtures must hold at least one belief (K >= 1)")
-    for a, mix in enumerate(mix_list):
-        if not isinstance(mix, GaussianMixture):
-            raise TypeError(f"mixtures[{a}] must be a GaussianMixture, got {type(mix).__name__}")
-    dims = {m.dim for m in mix_list}
+    if {type(m) for m in mix_list} == _PLAIN:  # the common case: dim is means.shape[1]
+        dims = {m.means.shape[1] for m in mix_list}
+    else:
+        for a, mix in enumerate(mix_list):
+            if not isinstance(mix, GaussianMixture):
+                raise TypeError(
+                    f"mixtures[{a}] must be a GaussianMixture, got {type(mix).__name__}"
+                )
+        dims = {m.dim for m in mix_list}
     if len(dims) != 1:
         raise ValueError(f"mixtures must all have the same dimension d, got {sorted(dims)}")
     d = dims.pop()
@@ -170,9 +183,16 @@ def efe_terms_laplace(
     """Unvalidated batched Algorithm 2: K mixtures (same d), xs (K, C), preference (F,).
 
     The solves of :func:`mixand_outcome_terms`, then the compiled :func:`._tail.efe_tail`."""
-    log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, preference.shape[0])
-    risk, ambiguity, q = efe_tail(log_w, log_c, kl, np.log(preference), bool(renormalize))
+    risk, ambiguity, q = _laplace(mixtures, xs, preference, renormalize)
     return EFETerms(risk=risk, ambiguity=ambiguity, q_o=q)
+
+
+def _laplace(
+    mixtures: Sequence[GaussianMixture], xs: FloatArray, preference: FloatArray, renormalize: bool
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Risk (K,), ambiguity (K,) and q(o) (K, F) of :func:`efe_terms_laplace`."""
+    log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, preference.shape[0])
+    return efe_tail(log_w, log_c, kl, np.log(preference), bool(renormalize))
 
 
 def efe_terms_monte_carlo(
@@ -272,8 +292,10 @@ def expected_free_energy(
     """
     mix_list, ctx, pref, single = _validate(mixture, x, preference)
     if method == "laplace":
-        terms = efe_terms_laplace(mix_list, ctx, pref, renormalize=bool(renormalize))
-    elif method == "monte_carlo":
+        risk, ambiguity, _ = _laplace(mix_list, ctx, pref, bool(renormalize))
+        efe = risk + ambiguity  # EFETerms.efe
+        return float(efe[0]) if single else efe
+    if method == "monte_carlo":
         if not isinstance(rng, np.random.Generator):
             raise TypeError(
                 "rng must be a numpy.random.Generator when method='monte_carlo', "
