@@ -84,6 +84,49 @@ def test_cholesky_flags_matrices_that_are_not_positive_definite() -> None:
     np.testing.assert_array_equal(ok[:6], [1.0, 1.0, 0.0, 1.0, 0.0, 0.0])
 
 
+def test_log_and_vlog_are_within_one_ulp_and_equal() -> None:
+    """The scalar and vector log (fdlibm's algorithm) against np.log in extended precision,
+    bitwise equal to each other; outside the positive normal range, the C library's log."""
+    from numba import njit
+
+    from oacmab._simd import vload, vlog, vstore
+
+    @njit(cache=False)
+    def run(x: np.ndarray, out: np.ndarray, scalar: np.ndarray) -> None:
+        for c in range(0, x.shape[0], VW):
+            vstore(out, c, vlog(vload(x, c)))
+        for i in range(x.shape[0]):
+            scalar[i] = ln.log(x[i])
+
+    rng = np.random.default_rng(11)
+    special = [1.0, 2.0, 0.5, np.sqrt(2.0), np.nextafter(np.sqrt(2.0), 3.0), 12.0, 1e-308, 1e308]
+    inside = np.concatenate(
+        [10.0 ** rng.uniform(-307, 308, 40000), rng.uniform(1.0, 16.0, 40000), special]
+    )
+    x = np.concatenate([inside, np.ones((-inside.size) % VW)])
+    out, scalar = np.empty_like(x), np.empty_like(x)
+    run(x, out, scalar)
+    assert np.array_equal(out, scalar)
+    ref = np.log(x.astype(np.longdouble))
+    ulp = np.abs((out - ref) / np.spacing(np.abs(ref).astype(np.float64) + 1e-300))
+    assert float(ulp[ref != 0].max()) <= 1.0
+    assert out[x == 1.0][0] == 0.0
+    outside = np.array([0.0, -1.0, 1e-310, np.inf, -np.inf, np.nan])
+    for lane, value in enumerate(outside):
+        y = rng.uniform(1.0, 12.0, VW)
+        y[lane] = value
+        got, got_scalar = np.empty(VW), np.empty(VW)
+        run(y, got, got_scalar)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            want = np.log(y)
+        np.testing.assert_array_equal(got, got_scalar)
+        np.testing.assert_array_equal(got[lane], want[lane])
+        others = np.delete(np.arange(VW), lane)
+        alone, alone_scalar = np.empty(VW), np.empty(VW)
+        run(np.where(np.arange(VW) == lane, 2.0, y), alone, alone_scalar)
+        np.testing.assert_array_equal(got[others], alone[others])
+
+
 def test_vrsqrt_is_within_two_ulp_and_exact_outside_its_range() -> None:
     """vrsqrt against 1/sqrt in extended precision (np.longdouble) over its whole range, and
     IEEE 1/sqrt (inf, NaN, 0) on lanes outside it, whatever the other lanes hold."""

@@ -355,6 +355,124 @@ def vexp(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     return where_gt(x, high, vsplat(np.inf), y)
 
 
+# ------------------------------------------------------------ log, scalar and vector (softmax)
+def _float_bits_typing(typingctx, x):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """The bit pattern of a float64 as an int64."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], _I64)
+
+    return types.int64(types.float64), codegen
+
+
+_float_bits: Any = intrinsic(_float_bits_typing)
+
+
+def _vlog_split_typing(typingctx, x, part):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """For positive normal ``x = 2^k m`` with ``sqrt(2)/2 < m <= sqrt(2)``: ``m`` (part 0) or
+    ``k`` as a float64 (part 1), lane-wise, from the bits (exact)."""
+    if x != f64vec or not isinstance(part, types.IntegerLiteral):
+        return None
+    which = part.literal_value
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        bits = builder.bitcast(args[0], _IVEC)
+        mant = builder.or_(
+            builder.and_(bits, ir.Constant(_IVEC, [_MANTISSA] * VW)),
+            ir.Constant(_IVEC, [_ONE_BITS] * VW),
+        )
+        high = builder.icmp_signed(">", mant, ir.Constant(_IVEC, [_SQRT2_BITS] * VW))
+        if which == 0:
+            halved = builder.sub(mant, ir.Constant(_IVEC, [1 << 52] * VW))
+            return builder.bitcast(builder.select(high, halved, mant), _VEC)
+        k = builder.sub(
+            builder.lshr(bits, ir.Constant(_IVEC, [52] * VW)), ir.Constant(_IVEC, [1023] * VW)
+        )
+        k = builder.add(k, builder.zext(high, _IVEC))
+        return builder.sitofp(k, _VEC)
+
+    return f64vec(f64vec, part), codegen
+
+
+def _libm_log_typing(typingctx, x):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """The C library's log, lane by lane (``llvm.log``)."""
+    if x != f64vec:
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
+            builder.module, ir.FunctionType(_VEC, [_VEC]), f"llvm.log.v{VW}f64"
+        )
+        return builder.call(fn, [args[0]])
+
+    return f64vec(f64vec), codegen
+
+
+_vlog_split: Any = intrinsic(_vlog_split_typing)
+_libm_log: Any = intrinsic(_libm_log_typing)
+_MANTISSA = (1 << 52) - 1
+_ONE_BITS = 0x3FF0000000000000
+_SQRT2_BITS = 0x3FF6A09E667F3BCD  # bits of sqrt(2) rounded down
+# fdlibm's e_log.c: ln 2 in two parts and the minimax coefficients of (log(1+f) - 2s)/s, s = f/(2+f)
+_LOG_LN2_HI = 6.93147180369123816490e-01
+_LOG_LN2_LO = 1.90821492927058770002e-10
+_LG1, _LG2, _LG3 = 6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01
+_LG4, _LG5 = 2.222219843214978396e-01, 1.818357216161805012e-01
+_LG6, _LG7 = 1.531383769920937332e-01, 1.479819860511658591e-01
+#: :func:`vlog`'s own range: positive normal numbers; other lanes take the C library's log.
+LOG_LOW, LOG_HIGH = 2.2250738585072014e-308, 1.7976931348623157e308
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def log(x: float) -> float:  # pragma: no cover - compiled
+    """``log(x)``, the scalar twin of :func:`vlog` (bitwise the same per lane): fdlibm's
+    algorithm (``x = 2^k (1 + f)``, ``s = f / (2 + f)``, a polynomial in ``s^2``), within 1 ulp;
+    ``np.log`` outside [LOG_LOW, LOG_HIGH] (zero, negative, subnormal, inf, NaN)."""
+    if not (LOG_LOW <= x <= LOG_HIGH):
+        return float(np.log(x))
+    bits = _float_bits(x)
+    mant = (bits & _MANTISSA) | _ONE_BITS
+    k = (bits >> 52) - 1023
+    if mant > _SQRT2_BITS:
+        mant -= 1 << 52
+        k += 1
+    f = _bits_as_float(mant) - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG2 + w * (_LG4 + w * _LG6))
+    t2 = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7)))
+    r = t2 + t1
+    hfsq = 0.5 * f * f
+    dk = float(k)
+    return float(dk * _LOG_LN2_HI - ((hfsq - (s * (hfsq + r) + dk * _LOG_LN2_LO)) - f))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def vlog(x):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """:func:`log` on a vector, lane by lane (one vector division instead of VW calls of the C
+    library's log; lanes outside [LOG_LOW, LOG_HIGH] take the C library's log)."""
+    f = _vlog_split(x, 0) - vsplat(1.0)
+    s = f / (vsplat(2.0) + f)
+    z = s * s
+    w = z * z
+    t1 = w * (vsplat(_LG2) + w * (vsplat(_LG4) + w * vsplat(_LG6)))
+    t2 = z * (vsplat(_LG1) + w * (vsplat(_LG3) + w * (vsplat(_LG5) + w * vsplat(_LG7))))
+    r = t2 + t1
+    hfsq = vsplat(0.5) * f * f
+    dk = _vlog_split(x, 1)
+    y = dk * vsplat(_LOG_LN2_HI) - ((hfsq - (s * (hfsq + r) + dk * vsplat(_LOG_LN2_LO))) - f)
+    low, high = vsplat(LOG_LOW), vsplat(LOG_HIGH)
+    if vany_outside(x, low, high):
+        exact = _libm_log(x)
+        y = where_lt(x, low, exact, y)
+        y = where_gt(x, high, exact, y)
+        y = where_eq(x, x, y, exact)  # NaN
+    return y
+
+
 # ------------------------------------------------- reciprocal square root without the divider
 def _rsqrt_seed_typing(typingctx, x):  # type: ignore[no-untyped-def]  # pragma: no cover
     """A first guess of ``1 / sqrt(x)`` lane-wise for positive normal ``x``, from its bits:

@@ -24,10 +24,12 @@ from .._simd import (
     RUNTIME_FREE,
     VW,
     exp,
+    log,
     vexp,
     vfma,
     vfnma,
     vload,
+    vlog,
     vrsqrt,
     vsplat,
     vsqrt,
@@ -57,7 +59,7 @@ def lane_softmax(z: FloatArray, e: FloatArray, l: int) -> tuple[float, float]:  
         v = exp(z[i, l] - mx)
         e[i, l] = v
         tot += v
-    return tot, mx + np.log(tot)
+    return tot, mx + log(tot)
 
 
 @njit(**_INLINE)
@@ -75,9 +77,7 @@ def _softmax_at(z, e, tot, lse, w, n_lanes):  # type: ignore[no-untyped-def]  # 
             vstore(e, i * n_lanes + c, v)
             t = t + v
         vstore(tot, c, t)
-        vstore(lse, c, mx)
-    for l in range(w):
-        lse[l] += np.log(tot[l])
+        vstore(lse, c, mx + vlog(t))
 
 
 @njit(**_JIT)
@@ -85,7 +85,8 @@ def softmax(
     z: FloatArray, e: FloatArray, tot: FloatArray, lse: FloatArray, w: int
 ) -> None:  # pragma: no cover - compiled
     """Per lane: ``e = exp(z - max z)`` (n, L), ``tot = sum e`` and ``lse = logsumexp(z)``
-    (L,). The softmax is ``e / tot``; the largest entry of ``e`` is exactly 1."""
+    (L,), with :func:`oacmab._simd.vexp` and :func:`oacmab._simd.vlog`. The softmax is
+    ``e / tot``; the largest entry of ``e`` is exactly 1."""
     if z.shape[1] == VW:  # one vector of lanes: the stride a compile-time constant
         _softmax_at(z, e, tot, lse, w, VW)
     else:
@@ -415,10 +416,12 @@ __all__ = [
     "hessian_cholesky",
     "lane_count",
     "lane_softmax",
+    "log",
     "log_det",
     "log_det_from_reciprocals",
     "softmax",
     "sym_matvec",
     "tri_inverse",
     "vexp",
+    "vlog",
 ]
