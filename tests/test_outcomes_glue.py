@@ -238,3 +238,66 @@ def test_efe_accepts_tuples_and_subclasses_like_lists() -> None:
     with pytest.raises(ValueError, match=r"same dimension d, got \[4, 6\]"):
         other = random_mixture(rng, 1, 4)
         expected_free_energy([mixtures[0], sub, other], xs, pref)
+
+
+# ------------------------------------------------------------------------ the logit moments
+def _moments_loop(means, covs, x):
+    """The documented order of operations, in Python floats (IEEE doubles, like the kernel)."""
+    n_mix, d = means.shape
+    n_ctx = x.shape[0]
+    n = d // n_ctx
+    m0 = np.empty((n_mix, n))
+    s0 = np.empty((n_mix, n, n))
+    for u in range(n_mix):
+        for f in range(n):
+            s = 0.0
+            for c in range(n_ctx):
+                s += float(x[c]) * float(means[u, c * n + f])
+            m0[u, f] = s
+            for g in range(n):
+                acc = 0.0
+                for a in range(n_ctx):
+                    t = 0.0
+                    for c in range(n_ctx):
+                        t += float(covs[u, a * n + f, c * n + g]) * float(x[c])
+                    acc += float(x[a]) * t
+                s0[u, f, g] = acc
+        for f in range(n):
+            for g in range(f):
+                s0[u, f, g] = s0[u, g, f] = 0.5 * (s0[u, f, g] + s0[u, g, f])
+    return m0, s0
+
+
+@pytest.mark.parametrize(
+    ("n_ctx", "n_labels", "n_mix"),
+    [(3, 12, 4), (1, 2, 3), (2, 16, 2), (2, 17, 2), (4, 5, 1), (1, 1, 2)],
+)
+def test_logit_moments_are_the_plain_loop_bit_for_bit(
+    n_ctx: int, n_labels: int, n_mix: int
+) -> None:
+    """Vector lanes and the scalar loop agree bitwise, also on stacks that end their buffer
+    (the loads past a row must stay inside it), read-only and non-contiguous ones; NumPy's
+    A Sigma A' agrees to rounding."""
+    rng = np.random.default_rng(n_ctx * 100 + n_labels)
+    d = n_ctx * n_labels
+    means = rng.normal(size=(n_mix, d))
+    g = rng.normal(size=(n_mix, d, d))
+    covs = g @ np.swapaxes(g, 1, 2)
+    x = rng.normal(size=n_ctx)
+    want_m0, want_s0 = _moments_loop(means, covs, x)
+    exact = np.frombuffer(covs.tobytes(), dtype=np.float64).reshape(covs.shape)  # read-only
+    strided = np.zeros((n_mix, d, 2 * d))
+    strided[:, :, ::2] = covs
+    for stack in (covs, exact, strided[:, :, ::2]):
+        m0 = np.full((n_mix + 2, n_labels), np.nan)
+        s0 = np.full((n_mix + 2, n_labels, n_labels), np.nan)
+        assert not logit_moments_into(means, stack, x, m0, s0, 1)
+        np.testing.assert_array_equal(m0[1:-1], want_m0)
+        np.testing.assert_array_equal(s0[1:-1], want_s0)
+        assert np.all(np.isnan(m0[[0, -1]])) and np.all(np.isnan(s0[[0, -1]]))
+    a_mat = np.kron(x[None, :], np.eye(n_labels))
+    np.testing.assert_allclose(want_s0, a_mat @ covs @ a_mat.T, rtol=1e-12, atol=1e-12 * d)
+    np.testing.assert_allclose(want_m0, means @ a_mat.T, rtol=1e-12, atol=1e-12 * d)
+    m0, s0 = np.empty((n_mix, n_labels)), np.empty((n_mix, n_labels, n_labels))
+    assert logit_moments_into(means, covs, np.zeros(n_ctx), m0, s0, 0)
+    assert np.all(m0 == 0.0) and np.all(s0 == 0.0)
