@@ -158,13 +158,13 @@ def mixand_outcome_terms(
     K mixtures (same d), xs (K, C); F * sum_k M_k Laplace solves in one compiled call.
     """
     weights = [m.weights for m in mixtures]
+    with np.errstate(divide="ignore"):  # before the solves: cheaper while Python is in cache
+        rows_log_w = np.log(np.concatenate(weights))
     n_mix = [w.shape[0] for w in weights]  # the mixand counts, without n_components' calls
     k, m_max = len(mixtures), max(n_mix)
     rows_log_c, rows_kl = solve_outcomes(
         [m.means for m in mixtures], [m.covs for m in mixtures], xs, n_labels
     )
-    with np.errstate(divide="ignore"):
-        rows_log_w = np.log(np.concatenate(weights))
     if min(n_mix) == m_max:  # no padding: the rows are already in (arm, mixand) order
         return (
             rows_log_w.reshape(k, m_max),
@@ -191,8 +191,9 @@ def _laplace(
     mixtures: Sequence[GaussianMixture], xs: FloatArray, preference: FloatArray, renormalize: bool
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Risk (K,), ambiguity (K,) and q(o) (K, F) of :func:`efe_terms_laplace`."""
+    log_pref = np.log(preference)
     log_w, log_c, kl = mixand_outcome_terms(mixtures, xs, preference.shape[0])
-    return efe_tail(log_w, log_c, kl, np.log(preference), bool(renormalize))
+    return efe_tail(log_w, log_c, kl, log_pref, bool(renormalize))
 
 
 def efe_terms_monte_carlo(
