@@ -35,6 +35,19 @@ def _beliefs(
     return means, covs, xs
 
 
+def _numpy_problem_list(
+    n_mix: tuple[int, ...], n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The problems of solve_outcomes built independently in NumPy, ordered (arm, outcome,
+    mixand): prior_index, labels, warm (B,) and each problem's flat position in a (P, F) table."""
+    counts = np.array(n_mix, dtype=np.int64)
+    first = np.repeat(np.cumsum(counts) - counts, counts * n_labels)
+    within = np.concatenate([np.tile(np.arange(m, dtype=np.int64), n_labels) for m in n_mix])
+    labels = np.concatenate([np.repeat(np.arange(n_labels, dtype=np.int64), m) for m in n_mix])
+    prior_index = first + within
+    return prior_index, labels, within > 0, prior_index * n_labels + labels
+
+
 def _logit_priors(means, covs, xs, n_labels):
     n_prior = sum(m.shape[0] for m in means)
     m0 = np.empty((n_prior, n_labels))
@@ -57,7 +70,7 @@ def test_outcome_table_is_the_kernel_on_the_numpy_problem_list(
     rng = np.random.default_rng(sum(n_mix) * 7 + n_labels)
     means, covs, xs = _beliefs(rng, n_mix, n_ctx, n_labels, zero_arms)
     m0, s0, degenerate = _logit_priors(means, covs, xs, n_labels)
-    prior_index, labels, warm, flat = lap._outcome_problems(tuple(n_mix), n_labels)
+    prior_index, labels, warm, flat = _numpy_problem_list(tuple(n_mix), n_labels)
     ref = laplace_logits_kernel(
         m0, s0, degenerate, prior_index, labels, warm, lap.NEWTON_TOL, lap.NEWTON_MAX_ITER,
         False, LANES,
@@ -115,17 +128,13 @@ def test_solve_outcomes_against_one_theta_space_laplace_update_per_problem() -> 
 
 
 def test_no_state_shared_between_calls() -> None:
-    """What one call returns (and the NumPy problem list) can be written to without changing
-    the next call's results."""
+    """What one call returns can be written to without changing the next call's results."""
     rng = np.random.default_rng(11)
     means, covs, xs = _beliefs(rng, [2, 3], 2, 3)
     first = lap.solve_outcomes(means, covs, xs, 3)
     keep = [a.copy() for a in first]
     for a in first:
         a[...] = np.nan
-    for arr in lap._outcome_problems((2, 3), 3):
-        assert arr.flags.writeable
-        arr[...] = 0
     again = lap.solve_outcomes(means, covs, xs, 3)
     for a, b in zip(again, keep, strict=True):
         np.testing.assert_array_equal(a, b)

@@ -211,21 +211,6 @@ def solve_outcomes(
     return log_c, kl
 
 
-def _outcome_problems(
-    n_mix: tuple[int, ...], n_labels: int
-) -> tuple[IntArray, IntArray, np.ndarray, IntArray]:
-    """The problems :func:`solve_outcomes` solves (its compiled ``outcome_table`` builds the
-    same ones) for beliefs of ``n_mix`` mixands, ordered (arm, outcome, mixand): chains of one
-    (arm, outcome) over its mixands. Returns new arrays prior_index, labels, warm (B,) and the
-    flat position ``prior_index * F + label`` of each in a (P, F) table."""
-    counts = np.array(n_mix, dtype=np.int64)
-    first = np.repeat(np.cumsum(counts) - counts, counts * n_labels)
-    within = np.concatenate([np.tile(np.arange(m, dtype=np.int64), n_labels) for m in n_mix])
-    labels = np.concatenate([np.repeat(np.arange(n_labels, dtype=np.int64), m) for m in n_mix])
-    prior_index = first + within
-    return prior_index, labels, within > 0, prior_index * n_labels + labels
-
-
 def lift(
     mean: FloatArray,
     cov: FloatArray,
