@@ -396,22 +396,9 @@ def _vlog_split_typing(typingctx, x, part):  # type: ignore[no-untyped-def]  # p
     return f64vec(f64vec, part), codegen
 
 
-def _libm_log_typing(typingctx, x):  # type: ignore[no-untyped-def]  # pragma: no cover
-    """The C library's log, lane by lane (``llvm.log``)."""
-    if x != f64vec:
-        return None
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        fn = cgutils.get_or_insert_function(  # type: ignore[no-untyped-call]
-            builder.module, ir.FunctionType(_VEC, [_VEC]), f"llvm.log.v{VW}f64"
-        )
-        return builder.call(fn, [args[0]])
-
-    return f64vec(f64vec), codegen
-
-
 _vlog_split: Any = intrinsic(_vlog_split_typing)
-_libm_log: Any = intrinsic(_libm_log_typing)
+#: The C library's log, lane by lane (``llvm.log``).
+_libm_log = _unary_intrinsic("log")
 _MANTISSA = (1 << 52) - 1
 _ONE_BITS = 0x3FF0000000000000
 _SQRT2_BITS = 0x3FF6A09E667F3BCD  # bits of sqrt(2) rounded down

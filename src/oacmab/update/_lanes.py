@@ -130,16 +130,22 @@ def cholesky(
 
 
 @njit(**_INLINE)
-def _pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
-    """Pivot of column ``j``: ``acc - sum_k L_jk^2`` (k = 0..j-1), its square root into
-    ``low``, the reciprocal into ``dinv``, ``ok`` cleared where it is not > 0. Returns the
-    reciprocal."""
+def _pivot_value(low, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """The pivot of column ``j``, ``acc - sum_k L_jk^2`` (k = 0..j-1), with ``ok`` cleared
+    where it is not > 0."""
     for k in range(j):
         v = vload(low, (j * n + k) * n_lanes + c)
         acc = vfnma(v, v, acc)
     zero = vsplat(0.0)
     vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
-    d = vsqrt(acc)
+    return acc
+
+
+@njit(**_INLINE)
+def _pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """Pivot of column ``j`` (:func:`_pivot_value`), its square root into ``low``, the
+    reciprocal into ``dinv``. Returns the reciprocal."""
+    d = vsqrt(_pivot_value(low, ok, acc, j, n, n_lanes, c))
     vstore(low, (j * n + j) * n_lanes + c, d)
     di = vsplat(1.0) / d
     vstore(dinv, j * n_lanes + c, di)
@@ -150,12 +156,7 @@ def _pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def
 def _reciprocal_pivot(low, dinv, ok, acc, j, n, n_lanes, c):  # type: ignore[no-untyped-def]  # pragma: no cover
     """:func:`_pivot` without the square root and the division: ``1 / sqrt(pivot)`` by
     :func:`oacmab._simd.vrsqrt` into ``dinv`` only (``L_jj`` itself is not written)."""
-    for k in range(j):
-        v = vload(low, (j * n + k) * n_lanes + c)
-        acc = vfnma(v, v, acc)
-    zero = vsplat(0.0)
-    vstore(ok, c, where_gt(acc, zero, vload(ok, c), zero))
-    di = vrsqrt(acc)
+    di = vrsqrt(_pivot_value(low, ok, acc, j, n, n_lanes, c))
     vstore(dinv, j * n_lanes + c, di)
     return di
 
