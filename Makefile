@@ -3,7 +3,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: venv demo test lint bench docs core-only clean
+.PHONY: venv demo test test-quick lint bench docs core-only clean
 
 $(BIN)/.installed: pyproject.toml .ci/constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,8 +16,13 @@ venv: $(BIN)/.installed
 demo: venv
 	$(BIN)/python -m oacmab.demo
 
+# The whole suite on every core (pytest-xdist), the 15 slowest tests listed at the end.
 test: venv
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --durations=15
+
+# The edit loop: everything but the tests marked slow, on every core.
+test-quick: venv
+	$(BIN)/python -m pytest -q -n auto -m "not slow"
 
 lint: venv
 	$(BIN)/ruff check src tests benchmarks examples

@@ -154,7 +154,8 @@ def _writable(arr: Any, dtype: Any) -> np.ndarray:
         and arr.flags.writeable
     ):
         return arr  # what np.require returns too, without its argument handling
-    return np.require(arr, dtype=dtype, requirements=["C", "W"])
+    out: np.ndarray = np.require(arr, dtype=dtype, requirements=["C", "W"])
+    return out
 
 
 def _raise_or_warn(status: np.ndarray, stacklevel: int = 4) -> None:
