@@ -199,6 +199,12 @@ class AgentSpec:
         policy, fusion = parse_agent_name(name)
         return cls(POLICIES.get(policy)(), FUSIONS.get(fusion)(), **settings)
 
+    def resolved_fusion(self, true_fp_rate: float) -> Fusion:
+        """The fusion rule as the agent runs it: assuming ``assumed_fp_rate``, or the channel's
+        true rate ``true_fp_rate`` when that is None. The one place this is resolved."""
+        fp = true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
+        return self.fusion.assuming_fp_rate(fp)
+
     def make_agent(
         self,
         contexts: Any,
@@ -210,7 +216,6 @@ class AgentSpec:
     ) -> Agent:
         """The online agent this spec describes, for sites with ``contexts`` (K, C);
         ``reporters``: the channel's (declared to the agent unless ``self.reporter`` is None)."""
-        fp = true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
         declared = None
         if self.reporter is not None and reporters:
             declared = {
@@ -224,7 +229,7 @@ class AgentSpec:
             n_labels,
             preferred_label,
             self.policy,
-            fusion=self.fusion.assuming_fp_rate(fp),
+            fusion=self.resolved_fusion(true_fp_rate),
             reducer=self.reducer,
             prior=self.prior,
             preference=self.preference,
