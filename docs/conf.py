@@ -8,6 +8,8 @@ from importlib.metadata import PackageNotFoundError, version
 
 # The package is installed in the venv (editable); fall back to the source tree.
 sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "src")))
+# The project's own extension (docs/_ext): the CLI, config and HTTP reference, generated.
+sys.path.insert(0, os.path.abspath(os.path.join(os.path.dirname(__file__), "_ext")))
 
 project = "oacmab"
 author = "oacmab developers"
@@ -24,6 +26,7 @@ extensions = [
     "sphinx.ext.napoleon",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
+    "oacmab_reference",
 ]
 
 # MathJax: use the copy vendored by sphinx-mathjax-offline when it is installed (the built site
@@ -39,8 +42,10 @@ else:
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-# docs/results is the committed reproduction (its own Markdown files, read on the repository).
-exclude_patterns = ["_build", "results", "Thumbs.db", ".DS_Store"]
+# docs/results is the committed reproduction (its own Markdown files, read on the repository;
+# explanation/results.md links to them). reference/_generated holds the tables that
+# oacmab_reference writes at build time; the reference pages include them.
+exclude_patterns = ["_build", "results", "reference/_generated", "Thumbs.db", ".DS_Store"]
 
 # MyST: $...$ and $$...$$ math, heading anchors for links such as math.md#logit-space-laplace.
 myst_enable_extensions = ["dollarmath", "amsmath"]

@@ -23,7 +23,6 @@ from oacmab.config import (
     ScenarioSection,
     config_hash,
     fields_help,
-    fields_markdown,
     iter_fields,
     load_config,
     parse_config,
@@ -250,9 +249,3 @@ def test_every_field_is_documented() -> None:
     help_text = " ".join(fields_help().split())
     for key, _, _, desc in rows:
         assert key.split(".")[-1] in help_text and " ".join(desc.split()) in help_text
-
-
-def test_docs_field_table_is_current() -> None:
-    """The README carries the generated table; regenerate it when a field changes."""
-    text = (REPO / "README.md").read_text()
-    assert fields_markdown() in text
