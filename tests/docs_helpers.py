@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import shlex
+import subprocess
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -61,3 +62,20 @@ def reference_extension() -> ModuleType:
     import oacmab_reference
 
     return oacmab_reference
+
+
+def run_script(directory: Path, script: str) -> subprocess.CompletedProcess[str]:
+    """Write ``script`` to ``directory/script.py`` and run it there in a new interpreter that
+    imports this checkout's oacmab."""
+    from sweep_helpers import child_env
+
+    (directory / "script.py").write_text(script, encoding="utf-8")
+    return subprocess.run(
+        [sys.executable, "script.py"],
+        cwd=directory,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )

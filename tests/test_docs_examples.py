@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from docs_helpers import blocks, oacmab_commands, page, section
+from docs_helpers import blocks, oacmab_commands, page, run_script, section
 from oacmab.cli import main
-from sweep_helpers import REPO, child_env
+from sweep_helpers import REPO
 
 FIRST_SWEEP = "tutorials/first-sweep.md"
 
@@ -61,16 +59,7 @@ def test_the_run_sweep_script_of_the_tutorial_runs_as_a_script(tmp_path: Path) -
     assert 'if __name__ == "__main__":' in script
     (tmp_path / "examples").mkdir()
     shutil.copy(REPO / "examples" / "quickstart.toml", tmp_path / "examples")
-    (tmp_path / "sweep.py").write_text(script)
-    done = subprocess.run(
-        [sys.executable, "sweep.py"],
-        cwd=tmp_path,
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    done = run_script(tmp_path, script)
     assert done.returncode == 0, done.stderr
     assert "10/10 runs finished" in done.stdout and "(10 new, 0 already there)" in done.stdout
     assert "aif/psda" in done.stdout and "sem" in done.stdout

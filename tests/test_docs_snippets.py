@@ -3,14 +3,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from docs_helpers import DOCS, README, blocks, oacmab_commands, page, section
-from sweep_helpers import child_env
+from docs_helpers import DOCS, README, blocks, oacmab_commands, page, run_script, section
 
 
 @pytest.mark.parametrize(
@@ -44,16 +41,7 @@ def test_the_policy_tutorial_runs_as_one_script(tmp_path: Path) -> None:
         exec(compile(code[0], "writing-a-policy.md", "exec"), {})
     assert "`GreedyMean(explore=2)` raises `ParamError: explore = 2.0: must be in [0, 1]`" in text
     script = "\n".join(code[1:]) + "\nGreedyMean(explore=2)\n"
-    (tmp_path / "policy.py").write_text(script)
-    done = subprocess.run(
-        [sys.executable, "policy.py"],
-        cwd=tmp_path,
-        env=child_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    done = run_script(tmp_path, script)
     # the last line of the script is the tutorial's example of a refused parameter
     assert done.stderr.rstrip().endswith("ParamError: explore = 2.0: must be in [0, 1]")
     assert "2/2 runs finished" in done.stdout and "greedy-mean/psda" in done.stdout

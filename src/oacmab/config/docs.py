@@ -1,4 +1,4 @@
-"""The config's documentation, generated from the schema: the README table and --help."""
+"""The config's documentation, generated from the schema: the docs' config reference and --help."""
 
 from __future__ import annotations
 
