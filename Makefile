@@ -5,10 +5,12 @@ BIN := $(VENV)/bin
 
 .PHONY: venv demo test test-quick lint bench docs core-only clean
 
-$(BIN)/.installed: pyproject.toml .ci/constraints.txt
+PIP_PINNED := -c .ci/constraints.txt --build-constraint .ci/build-constraints.txt
+
+$(BIN)/.installed: pyproject.toml .ci/constraints.txt .ci/build-constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c .ci/constraints.txt -e ".[all,dev]"
+	$(BIN)/python -m pip install --quiet -c .ci/constraints.txt pip
+	$(BIN)/python -m pip install --quiet $(PIP_PINNED) -e ".[all,dev]"
 	@touch $@
 
 venv: $(BIN)/.installed
@@ -40,7 +42,7 @@ bench: venv
 # The API pages import every package, so the docs venv gets all extras (a missing one is only
 # a pip warning) plus the doc tools; -E rebuilds from scratch so every warning is shown.
 $(BIN)/.docs-installed: $(BIN)/.installed
-	$(BIN)/python -m pip install --quiet -c .ci/constraints.txt -e ".[docs,all]"
+	$(BIN)/python -m pip install --quiet $(PIP_PINNED) -e ".[docs,all]"
 	@touch $@
 
 docs: $(BIN)/.docs-installed

@@ -5,8 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=$(mktemp -d)/core
 python3.11 -m venv "$venv"
-"$venv/bin/python" -m pip install --quiet --upgrade pip
-"$venv/bin/python" -m pip install --quiet -c .ci/constraints.txt .
+"$venv/bin/python" -m pip install --quiet -c .ci/constraints.txt pip
+"$venv/bin/python" -m pip install --quiet -c .ci/constraints.txt \
+    --build-constraint .ci/build-constraints.txt .
 "$venv/bin/python" examples/online_agent.py
 "$venv/bin/python" - <<'PY'
 import importlib.util
