@@ -1,7 +1,8 @@
-"""The architecture's contracts: layers (core -> study -> edges), a lean core, no private imports
-across packages. The layer contract is import-linter's (``[tool.importlinter]`` in
-pyproject.toml); these tests run it, and show that it fails on an upward import and on an
-import between independent siblings.
+"""The architecture's contracts: layers (core -> study -> edges), a lean core, no import circles
+within a package, no private imports across packages. The layer, core and acyclicity contracts
+are import-linter's (``[tool.importlinter]`` in pyproject.toml); these tests run them, and show
+that they fail on an upward import, on an import between independent siblings and on a circle
+of modules within a package.
 """
 
 from __future__ import annotations
@@ -66,11 +67,34 @@ def test_upward_imports_cycles_and_heavy_core_imports_break_the_contracts(
     )
     result = _lint(root)
     assert result.returncode != 0
-    assert "2 broken" in result.stdout
+    assert "3 broken" in result.stdout  # layers, lean core, and the circle policy <-> fusion
+    assert "No cycles are allowed in oacmab." in result.stdout
     assert "oacmab.mixture -> oacmab.runner" in result.stdout
     assert "oacmab.policy.base -> oacmab.fusion" in result.stdout
     assert "oacmab.fusion.rules -> oacmab.policy" in result.stdout
     assert "oacmab.agent.agent -> pandas" in result.stdout
+
+
+def test_an_import_circle_inside_a_package_breaks_the_contract(tmp_path: Path) -> None:
+    """A copy of the package with two circles among sibling modules: one hidden in a function
+    (the spec checking its dynamics through the module that uses the spec, as it once did),
+    one round three modules at module level. The acyclicity contract names both packages."""
+    root = _copy_with(
+        tmp_path,
+        {
+            "sim/specs.py": "def _circle():\n"
+            "    from .dynamics import Timeline  # deliberately a circle, inside a function\n"
+            "\n"
+            "    return Timeline",
+            "storage/layout.py": "import oacmab.storage.results  # deliberately a circle of three",
+        },
+    )
+    result = _lint(root)
+    assert result.returncode != 0
+    assert "no import circles among the modules of a package BROKEN" in result.stdout
+    assert "No cycles are allowed in oacmab.sim." in result.stdout
+    assert "No cycles are allowed in oacmab.storage." in result.stdout
+    assert "layers: edges -> study -> core KEPT" in result.stdout  # nothing else broken
 
 
 def _module_name(path: Path) -> str:

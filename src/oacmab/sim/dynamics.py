@@ -22,88 +22,12 @@ x_k)` and the regret of step t is :math:`\max_k \psi_k(t) - \psi_{a_t}(t)`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from .._validate import FloatArray, IntArray
-from ..component import ParamError
 from .scenario import Scenario
 from .specs import ScenarioSpec
-
-
-def _int(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def check_dynamics(spec: ScenarioSpec) -> None:
-    """Check (and normalise to tuples) the tuple-valued dynamics fields of ``spec``; raise a
-    :class:`ParamError` naming the entry (``preference_schedule[1]``)."""
-    n_labels = spec.n_labels
-    labels = f"a label in 0..{n_labels - 1} (n_labels = {n_labels})"
-    sched = spec.preference_schedule
-    if not isinstance(sched, list | tuple):
-        raise ParamError("preference_schedule", sched, "must be a list of [step, label] pairs")
-    pairs: list[tuple[int, int]] = []
-    for j, entry in enumerate(sched):
-        where = f"preference_schedule[{j}]"
-        if not isinstance(entry, list | tuple) or len(entry) != 2:
-            raise ParamError(where, entry, "must be a pair [step, label]")
-        step, label = entry
-        if not _int(step) or step < 1:
-            raise ParamError(where, list(entry), "must have a step >= 1 (an integer)")
-        if not _int(label) or not 0 <= label < n_labels:
-            raise ParamError(where, list(entry), f"must have {labels}")
-        if pairs and step <= pairs[-1][0]:
-            raise ParamError(
-                where, list(entry), f"must have a step after the previous one ({pairs[-1][0]})"
-            )
-        pairs.append((int(step), int(label)))
-    order = spec.preference_order
-    if not isinstance(order, list | tuple):
-        raise ParamError("preference_order", order, "must be a list of labels")
-    for j, label in enumerate(order):
-        if not _int(label) or not 0 <= label < n_labels:
-            raise ParamError(f"preference_order[{j}]", label, f"must be {labels}")
-    if order and spec.preference_every == 0:
-        raise ParamError(
-            "preference_order", list(order), "needs preference_every > 0 (the switch period)"
-        )
-    if pairs and spec.preference_every:
-        raise ParamError(
-            "preference_schedule",
-            [list(p) for p in pairs],
-            "cannot be combined with preference_every (use one of them)",
-        )
-    steps = spec.site_switch_steps
-    if not isinstance(steps, list | tuple):
-        raise ParamError("site_switch_steps", steps, "must be a list of steps")
-    for j, step in enumerate(steps):
-        if not _int(step) or step < 1:
-            raise ParamError(f"site_switch_steps[{j}]", step, "must be a step >= 1 (an integer)")
-        if j and step <= steps[j - 1]:
-            raise ParamError(
-                f"site_switch_steps[{j}]", step, f"must be after the previous one ({steps[j - 1]})"
-            )
-    object.__setattr__(spec, "preference_schedule", tuple(pairs))
-    object.__setattr__(spec, "preference_order", tuple(int(x) for x in order))
-    object.__setattr__(spec, "site_switch_steps", tuple(int(x) for x in steps))
-
-
-def check_horizon(spec: ScenarioSpec, horizon: int) -> None:
-    """Every scheduled step of ``spec`` must be in 1..T (``horizon``)."""
-    for j, (step, label) in enumerate(spec.preference_schedule):
-        if step > horizon:
-            raise ParamError(
-                f"preference_schedule[{j}]",
-                [step, label],
-                f"must have a step in 1..T = 1..{horizon} (the horizon)",
-            )
-    for j, step in enumerate(spec.site_switch_steps):
-        if step > horizon:
-            raise ParamError(
-                f"site_switch_steps[{j}]", step, f"must be a step in 1..T = 1..{horizon}"
-            )
 
 
 def is_dynamic(spec: ScenarioSpec) -> bool:
@@ -223,7 +147,7 @@ def make_timeline(
 ) -> Timeline:
     """The timeline of ``spec`` starting from ``sites`` (drawn for step 1); ``rng`` draws the
     redraws, hazards and drift only (so the static study's random streams are untouched)."""
-    check_horizon(spec, horizon)
+    spec.check_horizon(horizon)
     pref = preference_steps(spec, horizon)
     switches = switch_steps(spec, horizon, rng)
     k, c, f = sites.theta.shape
@@ -246,8 +170,6 @@ def make_timeline(
 
 __all__ = [
     "Timeline",
-    "check_dynamics",
-    "check_horizon",
     "dynamics_rng",
     "is_dynamic",
     "make_timeline",
