@@ -7,6 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from oacmab.agent import IsotropicPrior
@@ -127,7 +128,12 @@ def test_unset_assumed_fp_is_the_true_fp() -> None:
     for i in range(2):
         plan = cfg.plan(i)
         assert plan.columns["assumed_fp_rate"] == plan.channel.fp_rate
-        assert plan.agents[0].assumed_fp_rate == plan.channel.fp_rate
+        assert plan.agents[0].assumed_fp_rate is None  # resolved by the spec, to the truth:
+        assert plan.agents[0].resolved_fusion(plan.channel.fp_rate) == PSDA(
+            fp_rate=plan.channel.fp_rate
+        )
+        agent = plan.agents[0].make_agent(np.ones((3, 2)), 3, 0, plan.channel.fp_rate)
+        assert agent.fusion == PSDA(fp_rate=plan.channel.fp_rate)
 
 
 def test_default_scenario_name_and_agent_shorthand() -> None:

@@ -175,3 +175,18 @@ def test_keeps_one_gaussian_says_what_each_rule_does(fp_rate: float) -> None:
     for rule in (NoFusion(), NaiveFusion(), PSDA(fp_rate=fp_rate)):
         post, _ = rule.update(belief, x, 2)
         assert rule.keeps_one_gaussian() == (post.prune().n_components == 1), rule
+        post, _ = rule.update(belief, x, 2, negative=True)
+        assert rule.keeps_one_gaussian(negative=True) == (post.prune().n_components == 1), rule
+
+
+def test_assuming_fp_rate_sets_the_declared_parameter() -> None:
+    """The parameter a rule declares as its assumed FP is the one ``assuming_fp_rate`` sets
+    (the config leaves exactly that one to the scenario); rules without one are unchanged."""
+    from oacmab.fusion import FUSIONS, PSDA, NaiveFusion, NoFusion
+
+    assert PSDA(fp_rate=0.1).assuming_fp_rate(0.3) == PSDA(fp_rate=0.3)
+    assert NaiveFusion().assuming_fp_rate(0.3) == NaiveFusion()
+    assert NoFusion().assuming_fp_rate(0.3) == NoFusion()
+    for _, cls in FUSIONS.items():
+        if cls.assumed_fp_param is not None:
+            assert getattr(cls().assuming_fp_rate(0.7), cls.assumed_fp_param) == 0.7

@@ -484,3 +484,53 @@ def test_the_paper_sweeps_in_auto_batches_fit_the_default_memory_limit() -> None
         batch = resolve_batch_size("auto", cfg, total, 2)
         assert batch > 1, name
         assert estimate_peak_memory(cfg, 2, batch) < 8 * 2**30, name
+
+
+@pytest.mark.parametrize(
+    ("agent", "channel"),
+    [
+        ("ts/naive", {}),
+        ("ts/psda", {}),
+        ("ts/psda", {"assumed": 0.0}),
+        ("ts/psda", {"assumed": 1.0}),
+        ("ts/naive", {"negative_prob": 0.5}),
+        ("ts/none", {"negative_prob": 0.5, "reporters": True}),
+        ("ts/naive", {"reporters": True}),
+        ("ts/psda", {"reporters": True, "assumed": 0.0}),
+        ("ts/psda", {"reporters": True, "model": "true"}),
+        ("ts/psda", {"reporters": True, "model": "learned"}),
+        ("ts/psda", {"enabled": False}),
+    ],
+)
+def test_keeps_one_gaussian_is_what_a_simulation_does(agent: str, channel: dict) -> None:
+    """The memory estimate's one-mixand case (``AgentSpec.keeps_one_gaussian``) against the
+    beliefs of a simulated run: where it says one Gaussian, no belief ever has two mixands;
+    where it says mixtures, some belief has them by the end (FP 0.3, enough reports)."""
+    from oacmab.fusion import GivenFP, LearnedFP
+    from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
+    from oacmab.sim.specs import ReporterSpec
+
+    reporters = (
+        (ReporterSpec("a", fp_rate=0.1), ReporterSpec("b", fp_rate=0.5))
+        if channel.get("reporters")
+        else ()
+    )
+    model = {None: None, "true": GivenFP(), "learned": LearnedFP()}[channel.get("model")]
+    spec = AgentSpec.parse(agent, assumed_fp_rate=channel.get("assumed"), reporter=model)
+    chan = ChannelSpec(
+        enabled=channel.get("enabled", True),
+        fp_rate=0.3,
+        negative_prob=channel.get("negative_prob", 0.0),
+        reporters=reporters,
+    )
+    horizon = 40
+    result = simulate(
+        ScenarioSpec(n_sites=3, n_context=2, n_labels=3),
+        chan,
+        [spec],
+        horizon,
+        np.random.SeedSequence(11),
+        record_beliefs=range(horizon + 1),
+    )
+    most = max(b.n_components for beliefs in result.beliefs[spec.name].values() for b in beliefs)
+    assert spec.keeps_one_gaussian(chan) == (most == 1), (agent, channel, most)

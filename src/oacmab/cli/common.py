@@ -80,8 +80,8 @@ def add_execution_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         default="auto",
         help="runs of one scenario per task, simulated in lockstep (results do not depend on "
-        "it); default auto: single runs for small sweeps, else up to 100 runs, at least two "
-        "batches per worker",
+        "it); default auto: single runs for small sweeps, else batches sized from the sweep "
+        "and the workers (oacmab.runner.batch.resolve_batch_size)",
     )
     parser.add_argument(
         "--progress",

@@ -23,7 +23,7 @@ def _at_least_one(flag: str) -> Any:
 
 
 def add_reproduce(sub: Any) -> None:
-    from oacmab.reproduce.experiments import EXPERIMENTS
+    from oacmab.reproduce.experiments import DEFAULT_ROOT_SEED, EXPERIMENTS
 
     lines = [
         f"  {e.name:<22} Fig. {e.figure}: {e.description} "
@@ -66,14 +66,15 @@ def add_reproduce(sub: Any) -> None:
         type=int,
         default=None,
         metavar="S",
-        help="root seed (default 2024; each experiment offsets it)",
+        help=f"root seed (default {DEFAULT_ROOT_SEED}; each experiment offsets it)",
     )
     add_execution_arguments(parser)
     parser.set_defaults(handler=cmd_reproduce)
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from oacmab.reproduce.driver import DEFAULT_ROOT_SEED, ExecutorChoice, ReproduceError, reproduce
+    from oacmab.reproduce.driver import ExecutorChoice, ReproduceError, reproduce
+    from oacmab.reproduce.experiments import DEFAULT_ROOT_SEED
 
     if args.seed is not None and args.seed < 0:
         return fail(f"--seed must be >= 0, got {args.seed}")

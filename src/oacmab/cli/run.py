@@ -45,9 +45,10 @@ def add_run(sub: Any) -> None:
         "--max-memory",
         metavar="SIZE",
         type=_memory,
-        default="50%",
+        default=argparse.SUPPRESS,  # unset: the runner's default limit
         help="refuse a sweep whose estimated peak memory is above SIZE (e.g. 8G, 500M, 40%%, "
-        "or none); default: 50%% of the machine's memory",
+        "or none); default: the runner's limit, a share of the machine's memory "
+        "(oacmab.runner.resources.DEFAULT_MEMORY_FRACTION)",
     )
     parser.set_defaults(handler=_cmd_run)
 
@@ -81,7 +82,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             executor,
             workers=args.workers,
             progress=PROGRESS[args.progress],
-            max_memory=args.max_memory,
+            max_memory=getattr(args, "max_memory", "default"),
             batch_size=args.batch_size,
         )
         sys.stderr.write(f"oacmab: {report.line()}\n")

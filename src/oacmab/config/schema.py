@@ -72,8 +72,11 @@ __all__ = [
 _T = TypeVar("_T")
 
 #: Parameters a fusion rule takes from the scenario, not from ``[fusion.<name>]``: the FP rate
-#: it assumes is resolved per scenario (``scenarios[].assumed_fp_rate``, ``belief``, the truth).
-SCENARIO_RESOLVED = frozenset({"fp_rate"})
+#: it assumes (each rule's ``assumed_fp_param``), picked per scenario by
+#: :meth:`ExperimentConfig.assumed_fp_rate` and resolved by the agent's spec.
+SCENARIO_RESOLVED = frozenset(
+    cls.assumed_fp_param for _, cls in FUSIONS.items() if cls.assumed_fp_param is not None
+)
 
 
 class _Section(BaseModel):
@@ -366,14 +369,12 @@ class ExperimentConfig(_Section):
         scen = self.scenarios[index]
         return self.channel.fp_rate if scen.fp_rate is None else scen.fp_rate
 
-    def assumed_fp_rate(self, index: int) -> float:
-        """The FP rate the agents assume in scenario ``index`` (resolved: never ``None``)."""
+    def assumed_fp_rate(self, index: int) -> float | None:
+        """The FP rate configured for the agents to assume in scenario ``index``: its override,
+        else ``belief.assumed_fp_rate``; None (the true rate) when neither is set. The agent's
+        spec resolves it (:meth:`oacmab.sim.AgentSpec.resolved_fp_rate`)."""
         scen = self.scenarios[index]
-        if scen.assumed_fp_rate is not None:
-            return scen.assumed_fp_rate
-        if self.belief.assumed_fp_rate is not None:
-            return self.belief.assumed_fp_rate
-        return self.fp_rate(index)
+        return self.belief.assumed_fp_rate if scen.assumed_fp_rate is None else scen.assumed_fp_rate
 
     def plan(self, index: int) -> ScenarioPlan:
         """The simulation inputs of scenario ``index``: the components, built from the config."""
@@ -432,6 +433,7 @@ class ExperimentConfig(_Section):
             where if scen.forgetting_rate is not None else "belief",
             rate=belief.forgetting_rate if scen.forgetting_rate is None else scen.forgetting_rate,
         )
+        assumed_fp_rate = self.assumed_fp_rate(index)
         agents = []
         for name in self.agents:
             policy_name, fusion_name = parse_agent_name(name)
@@ -452,7 +454,7 @@ class ExperimentConfig(_Section):
                     reducer,
                     prior,
                     preference,
-                    assumed_fp_rate=self.assumed_fp_rate(index),
+                    assumed_fp_rate=assumed_fp_rate,
                     forgetting=forgetting,
                     reporter=reporter,
                 )
@@ -464,7 +466,8 @@ class ExperimentConfig(_Section):
             "F": scen.n_labels,
             "preferred_label": scen.preferred_label,
             "fp_rate": float(self.fp_rate(index)),
-            "assumed_fp_rate": float(self.assumed_fp_rate(index)),
+            # every agent of the scenario assumes the same FP
+            "assumed_fp_rate": float(agents[0].resolved_fp_rate(self.fp_rate(index))),
             "downlink_interval": self.channel.downlink_interval,
             "report_delay": self.channel.report_delay,
         }

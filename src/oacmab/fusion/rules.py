@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from ..component import Component, Registry, param
 from ..mixture import GaussianMixture
@@ -50,14 +50,21 @@ class FusionInfo:
 class Fusion(Component):
     """Base of the fusion rules."""
 
+    #: The parameter :meth:`assuming_fp_rate` sets, if the rule assumes a report FP rate: it is
+    #: resolved per scenario and report source (the config does not set it with the rule).
+    assumed_fp_param: ClassVar[str | None] = None
+
     def assuming_fp_rate(self, fp_rate: float) -> Fusion:
         """This rule with the assumed report FP rate ``fp_rate`` (rules that assume none
         return themselves)."""
-        return self
+        if self.assumed_fp_param is None:
+            return self
+        return dataclasses.replace(self, **{self.assumed_fp_param: fp_rate})  # type: ignore[type-var]
 
-    def keeps_one_gaussian(self) -> bool:
-        """Whether a positive report fused by this rule leaves a one-Gaussian belief one
-        Gaussian (so that beliefs never become mixtures). False unless a rule says so."""
+    def keeps_one_gaussian(self, negative: bool = False) -> bool:
+        """Whether a report fused by this rule (``negative``: a negative one) leaves a
+        one-Gaussian belief one Gaussian (so that beliefs never become mixtures). False unless
+        a rule says so."""
         return False
 
     def update(
@@ -74,7 +81,7 @@ class Fusion(Component):
 class NoFusion(Fusion):
     """Reports are ignored: the belief is returned unchanged."""
 
-    def keeps_one_gaussian(self) -> bool:
+    def keeps_one_gaussian(self, negative: bool = False) -> bool:
         return True
 
     def update(
@@ -88,8 +95,9 @@ class NoFusion(Fusion):
 class NaiveFusion(Fusion):
     """Reports taken at face value: Bayes' rule on every mixand (:func:`naive_update`)."""
 
-    def keeps_one_gaussian(self) -> bool:
-        return True
+    def keeps_one_gaussian(self, negative: bool = False) -> bool:
+        """A positive report: one Laplace posterior; a negative one: one per label it leaves."""
+        return not negative
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
@@ -118,12 +126,12 @@ class PSDA(Fusion):
         le=1.0,
     )
 
-    def assuming_fp_rate(self, fp_rate: float) -> PSDA:
-        return dataclasses.replace(self, fp_rate=fp_rate)
+    assumed_fp_param: ClassVar[str | None] = "fp_rate"
 
-    def keeps_one_gaussian(self) -> bool:
-        """At FP 0 (naive fusion) or 1 (the report ignored) the mixture has one term."""
-        return self.fp_rate in (0.0, 1.0)
+    def keeps_one_gaussian(self, negative: bool = False) -> bool:
+        """At FP 1 the report is ignored; at FP 0 it is fused naively (one Gaussian for a
+        positive report); in between the prior and the naive posterior are mixed."""
+        return self.fp_rate == 1.0 or (self.fp_rate == 0.0 and not negative)
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False

@@ -36,10 +36,9 @@ from ..runner import run_sweep
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
 from ..storage import load_reports, load_results
-from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
+from .experiments import DEFAULT_ROOT_SEED, EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
 from .finals import sweep_final_regrets
 
-DEFAULT_ROOT_SEED = 2024
 POSTERIOR = "posterior-transitions"
 FIGURES = "figures"
 TIMINGS = "timings.json"

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+#: The root seed of ``oacmab reproduce`` unless ``--seed`` is given (each experiment offsets it).
+DEFAULT_ROOT_SEED = 2024
 #: Fig. result_1's (K, C, F) cases.
 HUMAN_BENEFIT_CASES = ((5, 3, 4), (10, 3, 4), (10, 6, 8), (15, 3, 12))
 HUMAN_BENEFIT_POLICIES = ("egreedy", "ucb", "softmax", "ts", "aif")

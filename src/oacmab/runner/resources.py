@@ -1,10 +1,10 @@
 """A sweep's peak memory, estimated before it starts, and the limit it must stay under.
 
 The estimate is simple and on the high side; it counts, per worker process, the interpreter
-with its imports and working memory, every agent's K beliefs at twice ``max_components``
-mixands (PSDA doubles a belief before it is reduced; one mixand where the agent's beliefs
-stay single Gaussians: no fusion, naive fusion, PSDA assuming FP 0, without reporters or
-negative reports) of two d x d matrices each (d = C F: the covariance and its factor), and
+with its imports and working memory, every agent's K beliefs at twice its reducer's
+``max_components`` mixands (PSDA doubles a belief before it is reduced; one mixand where the
+agent's beliefs stay single Gaussians, as :meth:`oacmab.sim.AgentSpec.keeps_one_gaussian`
+says) of two d x d matrices each (d = C F: the covariance and its factor), and
 the per-run tables (horizon x agents steps rows, as many reports rows at most) in their pandas
 and Arrow copies; in the main process the tables of the runs in
 flight (2 per worker slot). It does not grow with ``runs``: tasks are generated lazily. With
@@ -21,12 +21,14 @@ of 50 human-benefit runs (K = 5, F = 4, 10 agents, FP = 0): 270 MiB against 384 
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import re
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import UserError
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from oacmab.sim import ScenarioPlan
 
 #: Resident size of one Python process with numpy, scipy, numba (compiled kernels), pandas and
 #: pyarrow imported, plus its working memory: 248 MiB after the imports and 301 MiB at the end
@@ -46,56 +48,17 @@ class MemoryLimitError(UserError):
     """A sweep whose estimated peak memory is above the limit; one line."""
 
 
-def _find(obj: Any, name: str, default: int, depth: int = 3) -> int:
-    """The first attribute ``name`` of ``obj`` or of its dataclass fields (nested)."""
-    value = getattr(obj, name, None)
-    if isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if depth and dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        for f in dataclasses.fields(obj):
-            found = _find(getattr(obj, f.name), name, -1, depth - 1)
-            if found >= 0:
-                return found
-    return default
-
-
-def _single_gaussian(agent: Any, channel: Any) -> bool:
-    """Whether ``agent``'s beliefs stay one Gaussian per site: no reports, or reports fused by
-    a rule whose :meth:`~oacmab.fusion.Fusion.keeps_one_gaussian` says so (none or naive
-    fusion, PSDA assuming FP 0 or 1) from one anonymous source and no negative reports.
-    Anything else (or unknown) may grow mixtures."""
-    from oacmab.fusion import Fusion, NoFusion
-
-    if channel is None:
-        return False
-    if not getattr(channel, "enabled", True):
-        return True
-    fusion = getattr(agent, "fusion", None)
-    if isinstance(fusion, NoFusion):  # every report ignored, negative or from any reporter
-        return True
-    if getattr(channel, "negative_prob", 1.0) > 0 or getattr(channel, "reporters", ()):
-        return False
-    if getattr(agent, "reporter", None) is not None or not isinstance(fusion, Fusion):
-        return False
-    assumed = getattr(agent, "assumed_fp_rate", None)
-    return (fusion if assumed is None else fusion.assuming_fp_rate(assumed)).keeps_one_gaussian()
-
-
-def run_bytes(plan: Any, horizon: int) -> tuple[int, int]:
+def run_bytes(plan: ScenarioPlan, horizon: int) -> tuple[int, int]:
     """(worker bytes, table bytes) of one run of scenario ``plan``."""
     scenario = plan.scenario
-    k = int(_find(scenario, "n_sites", 2))
-    c = int(_find(scenario, "n_context", 1))
-    f = int(_find(scenario, "n_labels", 2))
-    d = c * f
+    d = scenario.n_context * scenario.n_labels
     beliefs = 0
-    channel = getattr(plan, "channel", None)
     for agent in plan.agents:
-        if _single_gaussian(agent, channel):
+        if agent.keeps_one_gaussian(plan.channel):
             mixands = 1
         else:
-            mixands = 2 * max(1, _find(agent, "max_components", 10))
-        beliefs += k * mixands * (MATRICES_PER_MIXAND * d * d + 4 * d) * 8
+            mixands = 2 * agent.reducer.max_components
+        beliefs += scenario.n_sites * mixands * (MATRICES_PER_MIXAND * d * d + 4 * d) * 8
     rows = 2 * horizon * len(plan.agents)  # steps plus at most as many reports
     tables = rows * ROW_BYTES
     return beliefs + tables, tables

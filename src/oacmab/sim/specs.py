@@ -267,11 +267,46 @@ class AgentSpec:
         policy, fusion = parse_agent_name(name)
         return cls(POLICIES.get(policy)(), FUSIONS.get(fusion)(), **settings)
 
+    def resolved_fp_rate(self, true_fp_rate: float) -> float:
+        """The FP rate the agent assumes for an anonymous report: ``assumed_fp_rate``, or the
+        channel's true rate ``true_fp_rate`` when that is None. The one place this is
+        resolved."""
+        return true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
+
     def resolved_fusion(self, true_fp_rate: float) -> Fusion:
-        """The fusion rule as the agent runs it: assuming ``assumed_fp_rate``, or the channel's
-        true rate ``true_fp_rate`` when that is None. The one place this is resolved."""
-        fp = true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
-        return self.fusion.assuming_fp_rate(fp)
+        """The fusion rule as the agent runs it on anonymous reports: assuming
+        :meth:`resolved_fp_rate`."""
+        return self.fusion.assuming_fp_rate(self.resolved_fp_rate(true_fp_rate))
+
+    def declared_reporters(self, reporters: tuple[ReporterSpec, ...]) -> dict[str, Reporter]:
+        """The reporters the agent declares, by name, for a channel with ``reporters``: each
+        with ``self.reporter`` (an unset ``GivenFP()``: that reporter's true FP); none when
+        ``self.reporter`` is None or the channel has no reporters (one anonymous source)."""
+        if self.reporter is None:
+            return {}
+        return {
+            r.name: GivenFP(r.fp_rate)
+            if isinstance(self.reporter, GivenFP) and self.reporter.fp_rate is None
+            else self.reporter
+            for r in reporters
+        }
+
+    def keeps_one_gaussian(self, channel: ChannelSpec) -> bool:
+        """Whether every belief of this agent stays one Gaussian facing ``channel``: no
+        reports arrive, or every report is fused by a rule that keeps one Gaussian
+        (:meth:`~oacmab.fusion.Fusion.keeps_one_gaussian`, negative reports included if the
+        channel sends any) with the FP the agent assumes for it: :meth:`resolved_fp_rate` for
+        an anonymous report, the declared reporter's estimate otherwise (a learned FP stays
+        inside (0, 1) as it learns, so its estimate now stands for every later one)."""
+        if not channel.enabled:
+            return True
+        declared = self.declared_reporters(channel.reporters)
+        if declared:
+            rules = [self.fusion.assuming_fp_rate(r.fp_rate_estimate()) for r in declared.values()]
+        else:
+            rules = [self.resolved_fusion(channel.fp_rate)]
+        negative = channel.negative_prob > 0
+        return all(rule.keeps_one_gaussian(negative) for rule in rules)
 
     def make_agent(
         self,
@@ -284,14 +319,6 @@ class AgentSpec:
     ) -> Agent:
         """The online agent this spec describes, for sites with ``contexts`` (K, C);
         ``reporters``: the channel's (declared to the agent unless ``self.reporter`` is None)."""
-        declared = None
-        if self.reporter is not None and reporters:
-            declared = {
-                r.name: GivenFP(r.fp_rate)
-                if isinstance(self.reporter, GivenFP) and self.reporter.fp_rate is None
-                else self.reporter
-                for r in reporters
-            }
         return Agent(
             contexts,
             n_labels,
@@ -303,7 +330,7 @@ class AgentSpec:
             preference=self.preference,
             true_psi=true_psi,
             forgetting=self.forgetting,
-            reporters=declared,
+            reporters=self.declared_reporters(reporters) or None,
         )
 
 
