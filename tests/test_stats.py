@@ -15,10 +15,13 @@ from oacmab.analysis import (
     bimodality_coefficient,
     claim_verdict,
     dip_test,
-    directional_test,
+    final_regret,
     gaussian_mixture_bic,
     holm,
     holm_family,
+    paired_comparison,
+    paired_runs,
+    two_sample_comparison,
 )
 
 # hand-made paired data: a is lower than b in 9 of 10 pairs
@@ -27,7 +30,7 @@ B = np.array([4.0, 6.0, 2.5, 8.0, 5.0, 3.0, 9.5, 4.0, 6.5, 3.0])
 
 
 def test_paired_one_sided_matches_scipy_and_direction() -> None:
-    t = directional_test(A, B, "less")
+    t = paired_comparison(A, B, "less")
     assert t.paired and t.n == 10
     assert t.p_t == pytest.approx(stats.ttest_rel(A, B, alternative="less").pvalue, rel=1e-12)
     assert t.p_rank == pytest.approx(stats.wilcoxon(A, B, alternative="less").pvalue, rel=1e-12)
@@ -36,32 +39,32 @@ def test_paired_one_sided_matches_scipy_and_direction() -> None:
     assert t.mean_a == pytest.approx(A.mean()) and t.se_a == pytest.approx(stats.sem(A))
     # the claimed direction is true: small p; the reverse claim on the same data: large p
     assert t.p_t < 0.01 and t.p_rank < 0.01 and t.right_sign
-    rev = directional_test(A, B, "greater")
+    rev = paired_comparison(A, B, "greater")
     assert rev.p_t > 0.99 and rev.p_rank > 0.99 and not rev.right_sign
     assert rev.p_t == pytest.approx(1 - t.p_t, abs=1e-12)
     # swapping the samples and the direction is the same test
-    sw = directional_test(B, A, "greater")
+    sw = paired_comparison(B, A, "greater")
     assert sw.p_t == pytest.approx(t.p_t) and sw.p_rank == pytest.approx(t.p_rank)
 
 
 def test_unpaired_one_sided_matches_scipy() -> None:
-    t = directional_test(A, B + 1.0, "less", paired=False)
+    t = two_sample_comparison(A, B + 1.0, "less")
     assert not t.paired
     welch = stats.ttest_ind(A, B + 1.0, equal_var=False, alternative="less").pvalue
     assert t.p_t == pytest.approx(welch, rel=1e-12)
     mw = stats.mannwhitneyu(A, B + 1.0, alternative="less").pvalue
     assert t.p_rank == pytest.approx(mw, rel=1e-12)
     assert t.p_t < 0.05
-    assert directional_test(A, B + 1.0, "greater", paired=False).p_t > 0.95
+    assert two_sample_comparison(A, B + 1.0, "greater").p_t > 0.95
 
 
 def test_undefined_tests_are_nan() -> None:
-    t = directional_test([1.0, 2.0], [1.0, 2.0], "less")
+    t = paired_comparison([1.0, 2.0], [1.0, 2.0], "less")
     assert np.isnan(t.p_t) and np.isnan(t.p_rank) and t.verdict() == NOT_HELD
     with pytest.raises(ValueError, match="direction"):
-        directional_test(A, B, "lower")  # type: ignore[arg-type]
+        paired_comparison(A, B, "lower")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="same 1-D shape"):
-        directional_test(A, B[:5])
+        paired_comparison(A, B[:5])
 
 
 def test_holm_against_hand_computation() -> None:
@@ -79,11 +82,11 @@ def test_verdicts_three_levels() -> None:
     rng = np.random.default_rng(3)
     n = 60
     base = rng.normal(10, 2, n)
-    strong = directional_test(base - 2 + rng.normal(0, 0.5, n), base, "less", label="strong")
+    strong = paired_comparison(base - 2 + rng.normal(0, 0.5, n), base, "less", label="strong")
     noise = rng.normal(0, 2, n)
     weak_d = noise - noise.mean() - 0.05  # mean difference exactly -0.05, sd about 2
-    weak = directional_test(base + weak_d, base, "less", label="weak")
-    wrong = directional_test(base + 0.5 + rng.normal(0, 0.5, n), base, "less", label="wrong")
+    weak = paired_comparison(base + weak_d, base, "less", label="weak")
+    wrong = paired_comparison(base + 0.5 + rng.normal(0, 0.5, n), base, "less", label="wrong")
     fam = holm_family([strong])
     assert fam[0].verdict() == HELD_SIGNIFICANT and claim_verdict(fam) == HELD_SIGNIFICANT
     fam = holm_family([strong, weak])
@@ -171,3 +174,92 @@ def test_regret_curves_mean_and_standard_error_per_step_equal_a_direct_computati
             assert row.se == pytest.approx(float(sps.sem(values)), rel=1e-12)
         else:
             assert np.isnan(row.se)
+
+
+def test_confidence_intervals_match_scipy_and_a_hand_computation() -> None:
+    """The 95 % interval of the estimate: scipy's t intervals (paired: ttest_rel; two-sample:
+    Welch's ttest_ind), and by hand for the paired case: mean(d) ± t_{0.975, n-1} sd(d)/sqrt(n)."""
+    t = paired_comparison(A, B, "less")
+    ci = stats.ttest_rel(A, B).confidence_interval(0.95)
+    assert (t.ci_low, t.ci_high) == pytest.approx((ci.low, ci.high), rel=1e-12)
+    d = A - B
+    half = stats.t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size)
+    assert (t.ci_low, t.ci_high) == pytest.approx((d.mean() - half, d.mean() + half), rel=1e-12)
+    b = B[:7] + 1.0  # unequal sizes and variances
+    u = two_sample_comparison(A, b, "greater")
+    ci = stats.ttest_ind(A, b, equal_var=False).confidence_interval(0.95)
+    assert (u.ci_low, u.ci_high) == pytest.approx((ci.low, ci.high), rel=1e-12)
+    assert u.kind == "two-sample" and not u.paired and (u.n_a, u.n_b) == (10, 7)
+    # the interval is of the estimate, whatever direction is claimed
+    assert paired_comparison(A, B, "greater").ci_low == t.ci_low
+    # constant differences: a zero-width interval; one run: undefined
+    c = paired_comparison(A, A - 1.0, "greater")
+    assert c.ci_low == c.ci_high == pytest.approx(1.0) and c.p_t == 0.0
+    one = paired_comparison([1.0], [2.0], "less")
+    assert np.isnan(one.ci_low) and np.isnan(one.p_t) and one.verdict() == HELD_SIGN
+
+
+def test_a_comparison_names_its_samples_and_what_decides_its_verdict() -> None:
+    """A hand-worked case: d = a - b = (-1, -2, -3, -4, -5) has mean -3 and sd sqrt(5/2), so
+    t = -3 / (sd / sqrt 5) = -sqrt(18) with 4 degrees of freedom, whose one-sided p is the
+    closed-form t(4) CDF 1/2 + (3/8) u (1 - t^2 / (12 (1 + t^2/4))), u = t / sqrt(1 + t^2/4)
+    (0.0066); its Wilcoxon p (all five ranks negative) is 1/32. d = (-1, -2, -3, -4, 10) has
+    mean 0: not the claimed way."""
+    a = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    tt = -np.sqrt(18.0)
+    u = tt / np.sqrt(1 + tt**2 / 4)
+    p_hand = 0.5 + 3 / 8 * u * (1 - tt**2 / (12 * (1 + tt**2 / 4)))
+    t = paired_comparison(
+        a, a + np.array([1, 2, 3, 4, 5]), "less", label="case", names=("x/psda", "x/none")
+    )
+    assert (t.label, t.a, t.b, t.direction, t.kind) == (
+        "case",
+        "x/psda",
+        "x/none",
+        "less",
+        "paired",
+    )
+    assert t.diff_mean == -3.0 and t.p_t == pytest.approx(p_hand, rel=1e-10)
+    assert t.p_rank == pytest.approx(1 / 32)
+    # the verdict needs Holm-adjusted p-values: before holm_family it is only the sign
+    assert t.verdict() == HELD_SIGN
+    both = holm_family([t])[0]
+    assert both.verdict() == HELD_SIGNIFICANT  # 0.0066 and 0.031 < 0.05
+    assert holm_family([t])[0].verdict(alpha=0.01) == HELD_SIGN  # the rank test's 0.031 decides
+    t_only = holm_family([paired_comparison(a, a + np.array([1, 2, 3, 4, 5]), decided_by="t")])[0]
+    assert t_only.verdict(alpha=0.01) == HELD_SIGNIFICANT  # the t test alone decides
+    zero = paired_comparison(a, a + np.array([1, 2, 3, 4, -10]), "less")
+    assert zero.diff_mean == 0.0 and holm_family([zero])[0].verdict() == NOT_HELD
+
+
+def test_final_regret_and_paired_runs_against_a_direct_selection() -> None:
+    """final_regret is each run's last row (or step t); paired_runs pairs two samples over the
+    runs both have, in run order."""
+    rng = np.random.default_rng(5)
+    rows = []
+    for scen in ("s1", "s2"):
+        for agent in ("x", "y"):
+            for run in (2, 0, 1):
+                if (scen, agent, run) == ("s2", "y", 1):
+                    continue  # a missing run
+                regret = np.cumsum(rng.random(6))
+                rows += [(scen, agent, run, t, regret[t - 1]) for t in range(1, 7)]
+    steps = pd.DataFrame(rows, columns=["scenario", "agent", "run", "t", "regret"])
+    steps = steps.sample(frac=1.0, random_state=1)  # any row order
+    fin = final_regret(steps)
+    assert len(fin) == 11 and (fin.t == 6).all()
+    for _, r in fin.iterrows():
+        sel = steps[
+            (steps.scenario == r.scenario) & (steps.agent == r.agent) & (steps.run == r.run)
+        ]
+        assert r.regret == sel.regret[sel.t == sel.t.max()].item()
+    at3 = final_regret(steps, t=3)
+    assert (at3.t == 3).all() and len(at3) == 11
+    x, y = paired_runs(fin, ("s2", "x"), ("s2", "y"))
+    direct = fin[fin.scenario == "s2"].pivot(index="run", columns="agent", values="regret")
+    np.testing.assert_array_equal(x, direct.loc[[0, 2], "x"].to_numpy())
+    np.testing.assert_array_equal(y, direct.loc[[0, 2], "y"].to_numpy())
+    x1, _ = paired_runs(fin[fin.scenario == "s1"], "x", "y")
+    assert x1.size == 3
+    with pytest.raises(KeyError, match="'z'"):
+        paired_runs(fin, "x", "z")

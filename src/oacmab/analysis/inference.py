@@ -1,12 +1,15 @@
-"""Tests that fit directional claims, multiple-comparison correction, and bimodality checks.
+"""Comparisons that fit directional claims, multiple-comparison correction, bimodality checks.
 
 A claim of the paper says one thing is *lower* (or higher) than another, so every comparison
-is a one-sided test in the claimed direction: the paired t test and the Wilcoxon signed-rank
-test (scipy), Holm's step-down correction within the comparisons of one claim, and a verdict
-with three levels:
+is a one-sided test in the claimed direction, and every report states it as one
+:class:`Comparison`: :func:`paired_comparison` (the same runs: the paired t test and the
+Wilcoxon signed-rank test) or :func:`two_sample_comparison` (independent runs: Welch's t test
+and the Mann-Whitney U test), both by scipy; Holm's step-down correction within the
+comparisons of one claim (:func:`holm_family`); and a verdict with three levels
+(:meth:`Comparison.verdict`, :func:`claim_verdict`):
 
-- ``"held (significant)"``: the mean goes the claimed way and both one-sided tests reject the
-  null at the family-wise level alpha (Holm-adjusted p < alpha);
+- ``"held (significant)"``: the mean goes the claimed way and the deciding one-sided tests
+  reject the null at the family-wise level alpha (Holm-adjusted p < alpha);
 - ``"held in sign only"``: the mean goes the claimed way, but not significantly;
 - ``"did not hold"``: the mean does not go the claimed way (or is exactly 0).
 
@@ -27,28 +30,43 @@ from scipy import stats
 from .stats import standard_error
 
 Direction = Literal["less", "greater"]
+#: How the two samples are related: "paired" (the same runs: run-wise differences) or
+#: "two-sample" (independent runs).
+TestKind = Literal["paired", "two-sample"]
+#: Which Holm-adjusted one-sided p-values must be below alpha for a significant verdict: both
+#: the t test's and the rank test's, or the t test's alone.
+DecidedBy = Literal["t and rank", "t"]
 
 HELD_SIGNIFICANT = "held (significant)"
 HELD_SIGN = "held in sign only"
 NOT_HELD = "did not hold"
 ALPHA = 0.05
+#: The level of :attr:`Comparison.ci_low` .. :attr:`Comparison.ci_high`.
+CONFIDENCE = 0.95
 
 
 @dataclass(frozen=True)
-class DirectionalTest:
-    """A one-sided comparison of a with b in the claimed ``direction`` ("less": a < b).
+class Comparison:
+    """Sample ``a`` against sample ``b`` in the claimed ``direction`` ("less": a < b): the one
+    type every report's comparisons are.
 
-    ``paired`` says whether a and b are paired (same runs); then ``diff_mean``/``diff_se`` are
-    of the run-wise differences a - b, ``p_t`` is the one-sided paired t test and ``p_rank``
-    the one-sided Wilcoxon signed-rank test. Unpaired samples (independent runs) use Welch's
-    t test and the Mann-Whitney U test, and ``diff_se`` is the Welch standard error. NaN p when
-    a test is undefined (fewer than 2 runs, or every difference 0). ``p_t_holm`` and
-    ``p_rank_holm`` are the Holm-adjusted p-values within the claim (see :func:`holm_family`).
+    ``label`` names the case, ``a`` and ``b`` the samples. ``kind`` is the test used:
+    "paired" (the same runs, in the same order: ``diff_mean``/``diff_se`` are of the run-wise
+    differences a - b, ``p_t`` the one-sided paired t test, ``p_rank`` the one-sided Wilcoxon
+    signed-rank test) or "two-sample" (independent runs: ``diff_mean`` = mean(a) - mean(b),
+    ``diff_se`` its Welch standard error, Welch's t test and the Mann-Whitney U test).
+    ``ci_low``..``ci_high`` is the two-sided :data:`CONFIDENCE` t interval of ``diff_mean``
+    (n - 1 degrees of freedom paired, Welch-Satterthwaite's two-sample). NaN p-values or
+    interval where a test is undefined (fewer than 2 runs, or every paired difference 0).
+    ``p_t_holm`` and ``p_rank_holm`` are Holm-adjusted within the claim (:func:`holm_family`;
+    NaN until then). ``decided_by`` says which adjusted p-values decide :meth:`verdict`.
     """
 
     label: str
+    a: str
+    b: str
     direction: Direction
-    paired: bool
+    kind: TestKind
     n_a: int
     n_b: int
     mean_a: float
@@ -57,10 +75,17 @@ class DirectionalTest:
     se_b: float
     diff_mean: float
     diff_se: float
+    ci_low: float
+    ci_high: float
     p_t: float
     p_rank: float
     p_t_holm: float = float("nan")
     p_rank_holm: float = float("nan")
+    decided_by: DecidedBy = "t and rank"
+
+    @property
+    def paired(self) -> bool:
+        return self.kind == "paired"
 
     @property
     def n(self) -> int:
@@ -72,64 +97,132 @@ class DirectionalTest:
         return bool(self.diff_mean < 0) if self.direction == "less" else bool(self.diff_mean > 0)
 
     def verdict(self, alpha: float = ALPHA) -> str:
+        """:data:`NOT_HELD` unless the mean goes the claimed way; then
+        :data:`HELD_SIGNIFICANT` when every deciding Holm-adjusted p is below ``alpha``, else
+        :data:`HELD_SIGN`. The one place a comparison's verdict is made."""
         if not self.right_sign:
             return NOT_HELD
-        adjusted = (self.p_t_holm, self.p_rank_holm)
+        adjusted = (self.p_t_holm,) if self.decided_by == "t" else (self.p_t_holm, self.p_rank_holm)
         if all(np.isfinite(p) and p < alpha for p in adjusted):
             return HELD_SIGNIFICANT
         return HELD_SIGN
 
 
-def directional_test(
+def _check_direction(direction: str) -> None:
+    if direction not in ("less", "greater"):
+        raise ValueError(f"direction must be 'less' or 'greater', got {direction!r}")
+
+
+def _t_interval(estimate: float, se: float, df: float) -> tuple[float, float]:
+    """``estimate`` ± the two-sided :data:`CONFIDENCE` t quantile with ``df`` degrees of
+    freedom times ``se``; NaN where ``se`` or ``df`` is undefined."""
+    if not (np.isfinite(se) and np.isfinite(df) and df > 0):
+        return float("nan"), float("nan")
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, df)) * se
+    return estimate - half, estimate + half
+
+
+def _mean(x: np.ndarray) -> float:
+    return float(x.mean()) if x.size else float("nan")
+
+
+def paired_comparison(
     a: Sequence[float] | np.ndarray,
     b: Sequence[float] | np.ndarray,
     direction: Direction = "less",
     *,
-    paired: bool = True,
     label: str = "",
-) -> DirectionalTest:
-    """One-sided test that a is ``direction`` than b (paired by position when ``paired``)."""
-    if direction not in ("less", "greater"):
-        raise ValueError(f"direction must be 'less' or 'greater', got {direction!r}")
+    names: tuple[str, str] = ("a", "b"),
+    decided_by: DecidedBy = "t and rank",
+) -> Comparison:
+    """One-sided paired comparison that ``a`` is ``direction`` than ``b``: ``a`` and ``b``
+    (n,) are the two samples of the same n runs, in the same order. Paired t test and
+    Wilcoxon signed-rank test of the differences a - b (scipy); when every difference is the
+    same nonzero value the t test is degenerate and its p is 0 (the claimed sign) or 1."""
+    _check_direction(direction)
     xa = np.asarray(a, dtype=float)
     xb = np.asarray(b, dtype=float)
-    if paired:
-        if xa.shape != xb.shape or xa.ndim != 1:
-            raise ValueError(f"paired samples need the same 1-D shape, got {xa.shape}, {xb.shape}")
-        d = xa - xb
-        diff_mean = float(d.mean()) if d.size else float("nan")
-        diff_se = standard_error(d)
-        if d.size > 1 and np.any(d != 0):
-            p_rank = float(stats.wilcoxon(xa, xb, alternative=direction).pvalue)
-            p_t = (
-                float(stats.ttest_rel(xa, xb, alternative=direction).pvalue)
-                if np.ptp(d) > 0
-                else (0.0 if (diff_mean < 0) == (direction == "less") else 1.0)
-            )
-        else:
-            p_t = p_rank = float("nan")
+    if xa.shape != xb.shape or xa.ndim != 1:
+        raise ValueError(f"paired samples need the same 1-D shape, got {xa.shape}, {xb.shape}")
+    d = xa - xb
+    diff_mean = _mean(d)
+    diff_se = standard_error(d)
+    if d.size > 1 and np.any(d != 0):
+        p_rank = float(stats.wilcoxon(xa, xb, alternative=direction).pvalue)
+        p_t = (
+            float(stats.ttest_rel(xa, xb, alternative=direction).pvalue)
+            if np.ptp(d) > 0
+            else (0.0 if (diff_mean < 0) == (direction == "less") else 1.0)
+        )
     else:
-        diff_mean = float(xa.mean() - xb.mean())
-        diff_se = float(np.hypot(standard_error(xa), standard_error(xb)))
-        if xa.size > 1 and xb.size > 1:
-            p_t = float(stats.ttest_ind(xa, xb, equal_var=False, alternative=direction).pvalue)
-            p_rank = float(stats.mannwhitneyu(xa, xb, alternative=direction).pvalue)
-        else:
-            p_t = p_rank = float("nan")
-    return DirectionalTest(
+        p_t = p_rank = float("nan")
+    ci_low, ci_high = _t_interval(diff_mean, diff_se, d.size - 1)
+    return Comparison(
         label=label,
+        a=names[0],
+        b=names[1],
         direction=direction,
-        paired=paired,
+        kind="paired",
         n_a=int(xa.size),
         n_b=int(xb.size),
-        mean_a=float(xa.mean()) if xa.size else float("nan"),
+        mean_a=_mean(xa),
         se_a=standard_error(xa),
-        mean_b=float(xb.mean()) if xb.size else float("nan"),
+        mean_b=_mean(xb),
         se_b=standard_error(xb),
         diff_mean=diff_mean,
         diff_se=diff_se,
+        ci_low=ci_low,
+        ci_high=ci_high,
         p_t=p_t,
         p_rank=p_rank,
+        decided_by=decided_by,
+    )
+
+
+def two_sample_comparison(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    direction: Direction = "less",
+    *,
+    label: str = "",
+    names: tuple[str, str] = ("a", "b"),
+    decided_by: DecidedBy = "t and rank",
+) -> Comparison:
+    """One-sided comparison of independent samples ``a`` (n_a,) and ``b`` (n_b,): that a's
+    mean is ``direction`` than b's. Welch's t test and the Mann-Whitney U test (scipy)."""
+    _check_direction(direction)
+    xa = np.asarray(a, dtype=float).ravel()
+    xb = np.asarray(b, dtype=float).ravel()
+    se_a, se_b = standard_error(xa), standard_error(xb)
+    diff_mean = _mean(xa) - _mean(xb)
+    diff_se = float(np.hypot(se_a, se_b))
+    if xa.size > 1 and xb.size > 1:
+        p_t = float(stats.ttest_ind(xa, xb, equal_var=False, alternative=direction).pvalue)
+        p_rank = float(stats.mannwhitneyu(xa, xb, alternative=direction).pvalue)
+        va, vb = se_a**2, se_b**2  # Welch-Satterthwaite degrees of freedom
+        df = (va + vb) ** 2 / (va**2 / (xa.size - 1) + vb**2 / (xb.size - 1))
+    else:
+        p_t = p_rank = df = float("nan")
+    ci_low, ci_high = _t_interval(diff_mean, diff_se, df)
+    return Comparison(
+        label=label,
+        a=names[0],
+        b=names[1],
+        direction=direction,
+        kind="two-sample",
+        n_a=int(xa.size),
+        n_b=int(xb.size),
+        mean_a=_mean(xa),
+        se_a=se_a,
+        mean_b=_mean(xb),
+        se_b=se_b,
+        diff_mean=diff_mean,
+        diff_se=diff_se,
+        ci_low=ci_low,
+        ci_high=ci_high,
+        p_t=p_t,
+        p_rank=p_rank,
+        decided_by=decided_by,
     )
 
 
@@ -150,7 +243,7 @@ def holm(p_values: Sequence[float] | np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(p), out, np.nan)
 
 
-def holm_family(tests: Sequence[DirectionalTest]) -> list[DirectionalTest]:
+def holm_family(tests: Sequence[Comparison]) -> list[Comparison]:
     """The tests of one claim with their Holm-adjusted p-values (t and rank tests separately)."""
     pt = holm([t.p_t for t in tests])
     pr = holm([t.p_rank for t in tests])
@@ -160,7 +253,7 @@ def holm_family(tests: Sequence[DirectionalTest]) -> list[DirectionalTest]:
     ]
 
 
-def claim_verdict(tests: Sequence[DirectionalTest], alpha: float = ALPHA) -> str:
+def claim_verdict(tests: Sequence[Comparison], alpha: float = ALPHA) -> str:
     """``"held (significant)"`` when every comparison is, ``"held in sign only"`` when every
     one goes the claimed way, else ``"did not hold"`` (tests must be Holm-adjusted)."""
     if not tests:

@@ -6,18 +6,47 @@ random numbers), so agents are compared by *paired* differences of final regret,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats
 
+_RUN = ["scenario", "agent", "run"]
 
-def final_regret(steps: pd.DataFrame) -> pd.DataFrame:
-    """One row per (scenario, agent, run): the cumulative regret at the last step."""
-    last = steps.sort_values("t").groupby(["scenario", "agent", "run"], sort=True).tail(1)
-    return last[["scenario", "agent", "run", "t", "regret"]].reset_index(drop=True)
+
+def final_regret(steps: pd.DataFrame, t: int | None = None) -> pd.DataFrame:
+    """One row per (scenario, agent, run) of a steps table: columns scenario, agent, run, t,
+    regret, the cumulative regret at the run's last step (its final regret), or at step ``t``.
+    The one extractor of final regrets from loaded tables
+    (:func:`oacmab.storage.load_final_regret` reads the same rows from disk)."""
+    if t is not None:
+        at = steps[steps.t == t]
+    else:
+        at = steps.sort_values("t").groupby(_RUN, sort=True).tail(1)
+    return at[[*_RUN, "t", "regret"]].sort_values(_RUN).reset_index(drop=True)
+
+
+def paired_runs(
+    rows: pd.DataFrame, a: str | tuple[str, str], b: str | tuple[str, str], value: str = "regret"
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``value`` of samples ``a`` and ``b`` over the runs both have, in run order: two
+    (n,) arrays for :func:`~oacmab.analysis.paired_comparison`.
+
+    ``rows`` has one row per (agent, run), or per (scenario, agent, run); a sample is an agent
+    name or a ``(scenario, agent)`` pair. A ``KeyError`` names a sample without rows.
+    """
+
+    def sample(key: str | tuple[str, str]) -> pd.Series:
+        if isinstance(key, tuple):
+            sel = rows[(rows.scenario == key[0]) & (rows.agent == key[1])]
+        else:
+            sel = rows[rows.agent == key]
+        if sel.empty:
+            raise KeyError(f"no results for {key!r}")
+        return sel.set_index("run")[value]
+
+    both = pd.concat([sample(a), sample(b)], axis=1, join="inner").dropna().sort_index()
+    return both.iloc[:, 0].to_numpy(dtype=float), both.iloc[:, 1].to_numpy(dtype=float)
 
 
 def standard_error(x: ArrayLike) -> float:
@@ -47,65 +76,6 @@ def regret_curves(steps: pd.DataFrame) -> pd.DataFrame:
     )
     out["se"] = out.pop("sd") / np.sqrt(out["n"])
     return out[["mean", "se", "n"]].reset_index()
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Final regret of agent ``a`` against agent ``b`` over the same runs of one scenario.
-
-    ``diff_mean``/``diff_se`` are of the paired differences a - b; ``p_value`` is the two-sided
-    Wilcoxon signed-rank test of them (NaN when every difference is 0); ``better`` is True when
-    a's mean final regret is lower.
-    """
-
-    scenario: str
-    a: str
-    b: str
-    n: int
-    mean_a: float
-    se_a: float
-    mean_b: float
-    se_b: float
-    diff_mean: float
-    diff_se: float
-    p_value: float
-
-    @property
-    def better(self) -> bool:
-        return self.mean_a < self.mean_b
-
-    @property
-    def significant(self) -> bool:
-        """a's lower regret is significant at the 5 % level (paired, two-sided)."""
-        return self.better and bool(self.p_value < 0.05)
-
-
-def compare_final(steps: pd.DataFrame, scenario: str, a: str, b: str) -> Comparison:
-    """Paired comparison of the final regrets of agents ``a`` and ``b`` in ``scenario``."""
-    fin = final_regret(steps[steps.scenario == scenario])
-    wide = fin.pivot(index="run", columns="agent", values="regret")
-    missing = [x for x in (a, b) if x not in wide.columns]
-    if missing:
-        raise KeyError(f"scenario {scenario!r} has no results for agent(s) {missing}")
-    pair = wide[[a, b]].dropna()
-    diff = pair[a] - pair[b]
-    if len(diff) > 1 and np.any(diff != 0):
-        p = float(stats.wilcoxon(pair[a], pair[b]).pvalue)
-    else:
-        p = float("nan")
-    return Comparison(
-        scenario=scenario,
-        a=a,
-        b=b,
-        n=len(pair),
-        mean_a=float(pair[a].mean()),
-        se_a=standard_error(pair[a]),
-        mean_b=float(pair[b].mean()),
-        se_b=standard_error(pair[b]),
-        diff_mean=float(diff.mean()),
-        diff_se=standard_error(diff),
-        p_value=p,
-    )
 
 
 def bimodality_coefficient(values: np.ndarray) -> float:

@@ -24,7 +24,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from scipy.stats import norm
 
-from ..analysis import regret_curves, two_means_split
+from ..analysis import final_regret, regret_curves, two_means_split
 
 FIGURE_FORMATS = ("png", "pdf")
 
@@ -375,7 +375,7 @@ def plot_asymptotic(steps: pd.DataFrame, aif: str, ts: str) -> Figure:
         label=_agent_label(aif, labels),
     )
     a = steps[steps.agent == aif]
-    final = a[a.t == a.t.max()].set_index("run").regret
+    final = final_regret(a).set_index("run").regret
     _, high = two_means_split(final.to_numpy())
     for mask, color, name in (
         (~high, "magenta", "AIF, low cluster"),

@@ -30,6 +30,7 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
+from ..analysis import final_regret
 from ..config import parse_config
 from ..errors import UserError
 from ..runner import run_sweep
@@ -233,7 +234,7 @@ def final_regrets_table(out: Path) -> pd.DataFrame:
         if name == POSTERIOR:
             meta = json.loads((d / "meta.json").read_text())
             st = pd.read_parquet(d / "steps.parquet")
-            fin = st[st.t == st.t.max()][["scenario", "agent", "run", "regret"]]
+            fin = final_regret(st)[["scenario", "agent", "run", "regret"]]
             frames.append(
                 fin.assign(
                     experiment=name,

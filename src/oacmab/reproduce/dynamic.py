@@ -35,13 +35,17 @@ from ..analysis import (
     HELD_SIGN,
     HELD_SIGNIFICANT,
     NOT_HELD,
-    DirectionalTest,
+    Comparison,
     claim_verdict,
     dip_test,
-    directional_test,
+    final_regret,
     gaussian_mixture_bic,
     holm_family,
+    paired_comparison,
+    paired_runs,
+    standard_error,
 )
+from .markdown import mean_se, p_value
 
 DYNAMIC_PREFERENCE = "dynamic-preference"
 SWITCHING = "switching"
@@ -141,7 +145,7 @@ def switching_config(
 
 def choose_rates(tune_steps: pd.DataFrame) -> dict[str, dict[str, float]]:
     """{variant: {agent: the grid rate of lowest mean final regret in the tuning runs}}."""
-    fin = tune_steps[tune_steps.t == tune_steps.t.max()]
+    fin = final_regret(tune_steps)
     out: dict[str, dict[str, float]] = {}
     for variant, _ in SWITCH_VARIANTS:
         out[variant] = {}
@@ -290,15 +294,7 @@ def window_stats(steps: pd.DataFrame, start: int, end: int) -> pd.DataFrame:
     )
 
 
-def _fmt(mean: float, se: float) -> str:
-    return f"{mean:.2f} ± {se:.2f}"
-
-
-def _p(p: float) -> str:
-    return "n/a" if not np.isfinite(p) else (f"{p:.2g}" if p >= 1e-4 else "< 1e-4")
-
-
-def _test_rows(tests: list[DirectionalTest]) -> list[str]:
+def _test_rows(tests: list[Comparison]) -> list[str]:
     lines = [
         "| comparison | n | mean a | mean b | mean (a - b) | p (t, Holm) | p (Wilcoxon, Holm) "
         "| verdict |",
@@ -306,17 +302,18 @@ def _test_rows(tests: list[DirectionalTest]) -> list[str]:
     ]
     for t in tests:
         lines.append(
-            f"| {t.label} | {t.n} | {_fmt(t.mean_a, t.se_a)} | {_fmt(t.mean_b, t.se_b)} | "
-            f"{_fmt(t.diff_mean, t.diff_se)} | {_p(t.p_t_holm)} | {_p(t.p_rank_holm)} | "
-            f"{t.verdict()} |"
+            f"| {t.label} | {t.n} | {mean_se(t.mean_a, t.se_a)} | {mean_se(t.mean_b, t.se_b)} | "
+            f"{mean_se(t.diff_mean, t.diff_se)} | {p_value(t.p_t_holm, floor=True)} | "
+            f"{p_value(t.p_rank_holm, floor=True)} | {t.verdict()} |"
         )
     return lines
 
 
-def _paired(frame: pd.DataFrame, scen: str, a: str, b: str, label: str) -> DirectionalTest:
-    f = frame[frame.scenario == scen]
-    wide = f.pivot_table(index="run", columns="agent", values="regret").dropna()
-    return directional_test(wide[a].to_numpy(), wide[b].to_numpy(), "less", label=label)
+def _paired(frame: pd.DataFrame, scen: str, a: str, b: str, label: str) -> Comparison:
+    """Agent ``a`` against ``b`` in scenario ``scen`` of ``frame`` (one row per run),
+    paired over their common runs; claimed direction a < b."""
+    xa, xb = paired_runs(frame, (scen, a), (scen, b))
+    return paired_comparison(xa, xb, "less", label=label, names=(a, b))
 
 
 def _bimodality_rows(stats: pd.DataFrame, label: str) -> str:
@@ -324,10 +321,9 @@ def _bimodality_rows(stats: pd.DataFrame, label: str) -> str:
     _, p_dip = dip_test(x)
     bic = gaussian_mixture_bic(x)
     locked = float(stats.locked_suboptimal.mean())
-    se = float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else float("nan")
     return (
-        f"| {label} | {x.size} | {_fmt(float(x.mean()), se)} | {locked:.0%} | "
-        f"{float(stats.best_share.mean()):.0%} | {_p(p_dip)} | {bic.delta:.1f} |"
+        f"| {label} | {x.size} | {mean_se(float(x.mean()), standard_error(x))} | {locked:.0%} | "
+        f"{float(stats.best_share.mean()):.0%} | {p_value(p_dip, floor=True)} | {bic.delta:.1f} |"
     )
 
 
@@ -338,7 +334,7 @@ BIMODALITY_HEADER = [
 ]
 
 
-def _switch_tests(tests: list[DirectionalTest], title: str) -> list[str]:
+def _switch_tests(tests: list[Comparison], title: str) -> list[str]:
     tests = holm_family(tests)
     return [
         title,
@@ -368,8 +364,8 @@ def preference_section(data: dict[str, Any]) -> list[str]:
         "and the count-based policies count the current label from the labels they have seen.",
         "",
     ]
-    tests_conj: list[DirectionalTest] = []
-    tests_rep: list[DirectionalTest] = []
+    tests_conj: list[Comparison] = []
+    tests_rep: list[Comparison] = []
     for setting, _, _ in PREFERENCE_SETTINGS:
         if setting not in steps_by:
             continue
@@ -378,7 +374,7 @@ def preference_section(data: dict[str, Any]) -> list[str]:
         scen = str(st.scenario.iloc[0])
         t_max = int(st.t.max())
         n = int(st.run.nunique())
-        fin = st[st.t == t_max][["scenario", "agent", "run", "regret"]]
+        fin = final_regret(st)
         switched = 0 < every < t_max
         lines += [
             f"### Preferred label switching every {every} steps, T = {t_max} ({n} runs)",
@@ -397,10 +393,10 @@ def preference_section(data: dict[str, Any]) -> list[str]:
             a_txt = "n/a"
             if after is not None:
                 a_a = after[after.agent == agent].regret
-                a_txt = _fmt(a_a.mean(), a_a.sem())
+                a_txt = mean_se(a_a.mean(), a_a.sem())
             lines.append(
-                f"| {agent} | {_fmt(f_a.mean(), f_a.sem())} | {_fmt(b_a.mean(), b_a.sem())} | "
-                f"{a_txt} |"
+                f"| {agent} | {mean_se(f_a.mean(), f_a.sem())} | "
+                f"{mean_se(b_a.mean(), b_a.sem())} | {a_txt} |"
             )
         lines.append("")
         if after is not None:
@@ -531,16 +527,16 @@ def switching_section(data: dict[str, Any]) -> list[str]:
         else:
             first = hazard_first_switches(meta, sub.run.unique(), t_max)
         before, after = _before_after(sub, first, t_max)
+        fin = final_regret(sub)
         for agent in SWITCH_AGENTS:
             for rate in sorted({0.0, float(chosen.get(variant, {}).get(agent, 0.0))}):
                 scen = _rate_name(variant, rate)
-                sel = (sub.scenario == scen) & (sub.agent == agent) & (sub.t == t_max)
-                f = sub[sel].regret
+                f = fin[(fin.scenario == scen) & (fin.agent == agent)].regret
                 b = before[(before.scenario == scen) & (before.agent == agent)].regret
                 a = after[(after.scenario == scen) & (after.agent == agent)].regret
                 lines.append(
-                    f"| {variant} | {agent} | {rate:g} | {_fmt(f.mean(), f.sem())} | "
-                    f"{_fmt(b.mean(), b.sem())} (n = {b.size}) | {_fmt(a.mean(), a.sem())} |"
+                    f"| {variant} | {agent} | {rate:g} | {mean_se(f.mean(), f.sem())} | "
+                    f"{mean_se(b.mean(), b.sem())} (n = {b.size}) | {mean_se(a.mean(), a.sem())} |"
                 )
         if after.empty:
             continue
@@ -549,21 +545,17 @@ def switching_section(data: dict[str, Any]) -> list[str]:
             ("no forgetting", 0.0, 0.0),
             ("best forgetting", float(best.get("aif/none", 0.0)), float(best.get("ts/none", 0.0))),
         ):
-            a_tab = after[(after.scenario == _rate_name(variant, r_aif))]
-            b_tab = after[(after.scenario == _rate_name(variant, r_ts))]
-            wide = pd.merge(
-                a_tab[a_tab.agent == "aif/none"][["run", "regret"]],
-                b_tab[b_tab.agent == "ts/none"][["run", "regret"]],
-                on="run",
-                suffixes=("_a", "_b"),
+            aif, ts = (
+                (_rate_name(variant, r_aif), "aif/none"),
+                (_rate_name(variant, r_ts), "ts/none"),
             )
             comparisons.append(
-                directional_test(
-                    wide.regret_a.to_numpy(),
-                    wide.regret_b.to_numpy(),
+                paired_comparison(
+                    *paired_runs(after, aif, ts),
                     "less",
                     label=f"{variant}, {label}: AIF (a, r = {r_aif:g}) vs TS (b, r = {r_ts:g}), "
                     "after the first switch",
+                    names=("aif/none", "ts/none"),
                 )
             )
     lines.append("")

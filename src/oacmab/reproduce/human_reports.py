@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..analysis import standard_error
+from ..analysis import final_regret, holm_family, paired_comparison, paired_runs
+from .markdown import p_value
 
 #: The reporters experiment's scientists: (name, true FP), equal shares.
 REPORTERS = (("ana", 0.1), ("ben", 0.4), ("cleo", 0.8))
@@ -81,7 +82,7 @@ def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str
 
 
 @dataclass(frozen=True)
-class Comparison:
+class Claim:
     """A claim "``better`` has lower final regret than ``worse``", paired by run."""
 
     claim: str
@@ -89,28 +90,26 @@ class Comparison:
     worse: tuple[str, str]
 
 
-def comparisons(name: str) -> list[Comparison]:
+def claims(name: str) -> list[Claim]:
     """The comparisons each experiment reports (all of them, whatever they show)."""
     out = []
     if name == "reporters":
         for pol in ("aif", "ts"):
             p, none = f"{pol}/psda", f"{pol}/none"
             out += [
-                Comparison(
-                    f"{pol}: learned FPs beat no reports", ("learned", p), ("learned", none)
-                ),
-                Comparison(
+                Claim(f"{pol}: learned FPs beat no reports", ("learned", p), ("learned", none)),
+                Claim(
                     f"{pol}: learned FPs beat assuming {ASSUMED_FP:g} for all",
                     ("learned", p),
                     (f"assumed{ASSUMED_FP:g}", p),
                 ),
-                Comparison(
+                Claim(
                     f"{pol}: oracle FPs beat assuming {ASSUMED_FP:g} for all",
                     ("oracle", p),
                     (f"assumed{ASSUMED_FP:g}", p),
                 ),
-                Comparison(f"{pol}: oracle FPs beat learned FPs", ("oracle", p), ("learned", p)),
-                Comparison(
+                Claim(f"{pol}: oracle FPs beat learned FPs", ("oracle", p), ("learned", p)),
+                Claim(
                     f"{pol}: assuming {ASSUMED_FP:g} beats no reports",
                     (f"assumed{ASSUMED_FP:g}", p),
                     (f"assumed{ASSUMED_FP:g}", none),
@@ -122,12 +121,12 @@ def comparisons(name: str) -> list[Comparison]:
             for pol in ("aif", "ts"):
                 p, none = f"{pol}/psda", f"{pol}/none"
                 out += [
-                    Comparison(
+                    Claim(
                         f"FP {fp:g}, {pol}: half-negative reports beat no reports",
                         (neg, p),
                         (neg, none),
                     ),
-                    Comparison(
+                    Claim(
                         f"FP {fp:g}, {pol}: positive-only reports beat half-negative ones",
                         (pos, p),
                         (neg, p),
@@ -136,62 +135,42 @@ def comparisons(name: str) -> list[Comparison]:
     return out
 
 
-def final_regrets(steps: pd.DataFrame) -> pd.DataFrame:
-    """Final regret per (scenario, agent, run): the regret at the last step."""
-    last = steps.loc[steps.groupby(["scenario", "agent", "run"])["t"].idxmax()]
-    return last[["scenario", "agent", "run", "regret"]].reset_index(drop=True)
-
-
-def paired_test(better: np.ndarray, worse: np.ndarray) -> tuple[float, float, float, int]:
-    """Mean and s.e. of ``worse - better`` and the one-sided paired t-test p-value of
-    "mean(worse - better) > 0"; n pairs."""
-    from scipy import stats
-
-    diff = np.asarray(worse, dtype=float) - np.asarray(better, dtype=float)
-    n = diff.shape[0]
-    mean = float(diff.mean())
-    se = standard_error(diff)
-    if n < 2 or se == 0.0:
-        p = 0.0 if mean > 0 else 1.0
-    else:
-        p = float(stats.ttest_rel(worse, better, alternative="greater").pvalue)
-    return mean, se, p, n
-
-
-def verdict(mean_diff: float, p: float) -> str:
-    if mean_diff > 0 and p < 0.05:
-        return "held (significant)"
-    if mean_diff > 0:
-        return "held in sign only"
-    return "did not hold"
-
-
 def summary_table(steps: pd.DataFrame) -> pd.DataFrame:
     """Mean, s.e. and n of the final regret per (scenario, agent)."""
-    fr = final_regrets(steps)
-    g = fr.groupby(["scenario", "agent"])["regret"]
+    g = final_regret(steps).groupby(["scenario", "agent"])["regret"]
     return pd.DataFrame({"mean": g.mean(), "se": g.sem(), "n": g.count()}).reset_index()
 
 
 def comparison_table(name: str, steps: pd.DataFrame) -> pd.DataFrame:
-    fr = final_regrets(steps).set_index(["scenario", "agent", "run"])["regret"]
+    """One row per claim of experiment ``name``: the paired comparison of the worse arm's
+    final regret with the better one's (diff = worse - better; claimed direction > 0), by
+    the one-sided paired t test alone; each claim is its own family (no correction across
+    claims)."""
+    fin = final_regret(steps)
     rows = []
-    for c in comparisons(name):
-        b, w = fr.loc[c.better], fr.loc[c.worse]
-        runs = b.index.intersection(w.index)
-        mean, se, p, n = paired_test(b.loc[runs].to_numpy(), w.loc[runs].to_numpy())
+    for c in claims(name):
+        worse, better = paired_runs(fin, c.worse, c.better)
+        test = paired_comparison(
+            worse,
+            better,
+            "greater",
+            label=c.claim,
+            names=(str(c.worse), str(c.better)),
+            decided_by="t",
+        )
+        test = holm_family([test])[0]
         rows.append(
             {
                 "claim": c.claim,
                 "better": f"{c.better[1]} ({c.better[0]})",
-                "mean_better": float(b.loc[runs].mean()),
+                "mean_better": test.mean_b,
                 "worse": f"{c.worse[1]} ({c.worse[0]})",
-                "mean_worse": float(w.loc[runs].mean()),
-                "diff": mean,
-                "se": se,
-                "n": n,
-                "p": p,
-                "verdict": verdict(mean, p),
+                "mean_worse": test.mean_a,
+                "diff": test.diff_mean,
+                "se": test.diff_se,
+                "n": test.n,
+                "p": test.p_t,
+                "verdict": test.verdict(),
             }
         )
     return pd.DataFrame(rows)
@@ -219,7 +198,7 @@ def _md_table(frame: pd.DataFrame, floats: str = "{:.3f}") -> str:
         for c in cols:
             v = row[c]
             if isinstance(v, float | np.floating):
-                cells.append(f"{float(v):.2g}" if c == "p" else floats.format(v))
+                cells.append(p_value(float(v)) if c == "p" else floats.format(v))
             else:
                 cells.append(str(v))
         lines.append("| " + " | ".join(cells) + " |")

@@ -11,15 +11,19 @@ correction over the comparisons of one statement. Verdicts (see :mod:`oacmab.ana
 - "held in sign only": every comparison goes the claimed way, not all significantly;
 - "did not hold": at least one comparison goes the other way.
 
+The statements are data (:data:`STATEMENTS`: what is compared, in which experiment, which
+way, with which note and tables), and :func:`evaluate` writes every section the same way.
 Nothing here is tuned: the numbers are what the runs gave.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import itertools
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -29,50 +33,29 @@ from ..analysis import (
     HELD_SIGN,
     HELD_SIGNIFICANT,
     NOT_HELD,
-    DirectionalTest,
+    Comparison,
     best_site_fraction,
     bimodality_coefficient,
     claim_verdict,
     dip_test,
-    directional_test,
     final_regret,
     gaussian_mixture_bic,
     holm_family,
+    paired_comparison,
+    paired_runs,
     representative_run,
     standard_error,
     two_means_split,
+    two_sample_comparison,
 )
+from ..analysis.inference import Direction
 from .experiments import EXPERIMENTS, HUMAN_BENEFIT_POLICIES
+from .markdown import mean_se, p_value
 
 NAMES = {"aif": "AIF", "ts": "TS", "ucb": "UCB", "egreedy": "eps-greedy", "softmax": "softmax"}
 ALTERNATIVES = tuple(p for p in HUMAN_BENEFIT_POLICIES if p not in ("aif", "ts"))
-
-#: The statements of Sec. IV-C, in the paper's order: (key, heading without the run details).
-STATEMENTS: tuple[tuple[str, str], ...] = (
-    ("reports-lower-regret", "the scientists' reports lower the regret of every method at FP = 0"),
-    ("best-site-more-often", "with the reports the best site is picked more often"),
-    ("aif-ts-best", "AIF and TS are the best methods with the reports"),
-    ("k5-most-competitive", "K = 5 is where the alternatives are most competitive with AIF"),
-    ("psda", "PSDA beats naive fusion and no reports, for AIF and TS, at FP = 0.2, 0.4, 0.6"),
-    ("assumed-fp", "the assumed FP need not be exact if it is above the true one (footnote)"),
-    ("aif-beats-ts", "AIF beats TS (K = 5, C = 3, F = 4)"),
-    ("aif-early-lead", "in the long runs AIF is ahead of TS at first"),
-    ("ts-asymptotic", "in the long runs TS's mean regret ends below AIF's"),
-    ("aif-bimodal", "AIF's final regrets in the long runs are bimodal"),
-)
-HEADINGS = dict(STATEMENTS)
-
-
-def _fmt(mean: float, se: float) -> str:
-    return f"{mean:.2f} ± {se:.2f}" if np.isfinite(se) else f"{mean:.2f}"
-
-
-def _p(p: float) -> str:
-    return f"{p:.2g}" if np.isfinite(p) else "n/a"
-
-
-def _heading(number: int, key: str, detail: str) -> list[str]:
-    return [f"## Statement {number}: {HEADINGS[key]} ({detail})", ""]
+Lines = list[str]
+Data = dict[str, Any]
 
 
 def _runs_detail(steps: pd.DataFrame) -> str:
@@ -81,31 +64,136 @@ def _runs_detail(steps: pd.DataFrame) -> str:
     return f"T = {int(steps.t.max())}, {runs}"
 
 
-def _finals(steps: pd.DataFrame, scenario: str, t: int | None = None) -> pd.DataFrame:
-    """Wide table run x agent of the cumulative regret at step t (default: the last)."""
-    sub = steps[steps.scenario == scenario]
-    if t is not None:
-        sub = sub[sub.t == t]
-        return sub.pivot(index="run", columns="agent", values="regret")
-    return final_regret(sub).pivot(index="run", columns="agent", values="regret")
+def _scenarios(steps: pd.DataFrame) -> list[str]:
+    """The scenarios of ``steps`` in order of first appearance (vectorised: a sweep's steps
+    are millions of rows)."""
+    return [str(s) for s in pd.unique(steps.scenario)]
 
 
-def _paired(
-    wide: pd.DataFrame, a: str, b: str, label: str, direction: str = "less"
-) -> DirectionalTest:
-    missing = [x for x in (a, b) if x not in wide.columns]
-    if missing:
-        raise KeyError(f"no results for agent(s) {missing} ({label})")
-    pair = wide[[a, b]].dropna()
-    return directional_test(
-        pair[a].to_numpy(),
-        pair[b].to_numpy(),
-        direction,  # type: ignore[arg-type]
-        label=label,
-    )
+# ----------------------------------------------------------------------------- statements
+@dataclass(frozen=True)
+class Pairs:
+    """The comparisons a statement makes in one experiment's results.
+
+    For every selected scenario (those whose name starts with ``prefix``; only the first of
+    them with ``first``), every step of ``at(T)`` (default: the final regret) and every
+    combination of ``grid`` (name -> values, nested in the order given), agent ``a`` is
+    compared with agent ``b`` over the same runs; the row is labelled ``label``. ``a``, ``b``
+    and ``label`` are format strings of the grid names, ``<name>_name`` (the method's name in
+    :data:`NAMES`), ``scen``, ``fp`` (the scenario's true FP), ``afp`` (its assumed FP), ``T``
+    and ``t``. ``metric`` "best-site" compares the fraction of steps on the best site instead.
+    """
+
+    experiment: str
+    a: str
+    b: str
+    label: str
+    grid: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    prefix: str = ""
+    first: bool = False
+    metric: Literal["regret", "best-site"] = "regret"
+    at: Callable[[int], list[int]] | None = None
+
+    def scenarios(self, steps: pd.DataFrame) -> list[str]:
+        chosen = [s for s in _scenarios(steps) if s.startswith(self.prefix)]
+        return chosen[:1] if self.first else chosen
+
+    def comparisons(self, steps: pd.DataFrame, direction: Direction) -> list[Comparison]:
+        horizon = int(steps.t.max())
+        frac = best_site_fraction(steps) if self.metric == "best-site" else None
+        out = []
+        for scen in self.scenarios(steps):
+            sub = steps[steps.scenario == scen]
+            keys: dict[str, Any] = {
+                "scen": scen,
+                "fp": float(sub.fp_rate.iloc[0]),
+                "afp": float(sub.assumed_fp_rate.iloc[0]),
+                "T": horizon,
+            }
+            for t in self.at(horizon) if self.at is not None else [None]:
+                if frac is not None:
+                    rows, value = frac[frac.scenario == scen], "fraction"
+                else:
+                    rows, value = final_regret(sub, t), "regret"
+                for combo in itertools.product(*(values for _, values in self.grid)):
+                    names = dict(zip((name for name, _ in self.grid), combo, strict=True))
+                    fields = {**keys, "t": t, **names}
+                    fields |= {f"{k}_name": NAMES.get(v, v) for k, v in names.items()}
+                    a, b = self.a.format(**fields), self.b.format(**fields)
+                    label = self.label.format(**fields)
+                    try:
+                        xa, xb = paired_runs(rows, a, b, value)
+                    except KeyError as exc:
+                        raise KeyError(f"{exc.args[0]} ({label})") from None
+                    out.append(paired_comparison(xa, xb, direction, label=label, names=(a, b)))
+        return out
 
 
-def _verdict_line(tests: list[DirectionalTest]) -> str:
+@dataclass(frozen=True)
+class Found:
+    """What a statement's comparisons found: the comparisons, the heading's detail (T, runs)
+    and the values of the placeholders of its sample headers."""
+
+    tests: list[Comparison]
+    detail: str
+    fields: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Statement:
+    """A statement of Sec. IV-C and how it is checked: the comparisons of ``pairs`` (or, for
+    a statement checked otherwise, of ``compare``: data -> :class:`Found`, None when its
+    results are missing) in the claimed ``direction``, tabled with the sample headers ``a``
+    and ``b`` (format strings of :attr:`Found.fields`); ``note`` says what is compared;
+    ``before`` and ``after`` add tables between the heading and the note, and after the
+    comparisons. ``render`` writes a section that is not a comparison (the bimodality check).
+    ``needs`` names the missing results when there are none (or says it from the data).
+    :func:`evaluate` writes every statement's section the same way."""
+
+    key: str
+    heading: str
+    a: str = ""
+    b: str = ""
+    note: str = ""
+    direction: Direction = "less"
+    pairs: tuple[Pairs, ...] = ()
+    compare: Callable[[Data], Found | None] | None = None
+    before: Callable[[Data], Lines] | None = None
+    after: Callable[[Data], Lines] | None = None
+    render: Callable[[Data, int], Lines] | None = None
+    needs: str | Callable[[Data], str] = ""
+
+    def comparisons(self, data: Data) -> Found | None:
+        """The statement's comparisons and the heading's detail (T, runs), or None."""
+        if self.compare is not None:
+            return self.compare(data)
+        tests: list[Comparison] = []
+        details = []
+        for pairs in self.pairs:
+            if pairs.experiment not in data:
+                continue
+            steps = data[pairs.experiment]["steps"]
+            found = pairs.comparisons(steps, self.direction)
+            if found:
+                tests += found
+                detail = _runs_detail(steps)
+                details.append(f"{pairs.experiment}: {detail}" if len(self.pairs) > 1 else detail)
+        return Found(tests, "; ".join(details)) if tests else None
+
+
+def _heading(number: int, statement: Statement, detail: str) -> Lines:
+    return [f"## Statement {number}: {statement.heading} ({detail})", ""]
+
+
+def _missing(number: int, statement: Statement, name: str) -> Lines:
+    return [
+        *_heading(number, statement, "not run"),
+        f"_Not checked: the `{name}` experiment has no results in this directory._",
+        "",
+    ]
+
+
+def _verdict_line(tests: list[Comparison]) -> str:
     verdict = claim_verdict(tests)
     sign = sum(t.right_sign for t in tests)
     sig = sum(t.verdict() == HELD_SIGNIFICANT for t in tests)
@@ -121,7 +209,7 @@ def _verdict_line(tests: list[DirectionalTest]) -> str:
     )
 
 
-def _test_table(tests: list[DirectionalTest], a_name: str, b_name: str) -> list[str]:
+def _test_table(tests: list[Comparison], a_name: str, b_name: str) -> Lines:
     paired = all(t.paired for t in tests)
     t_name, r_name = ("paired t", "Wilcoxon") if paired else ("Welch t", "Mann-Whitney")
     diff = "paired diff (a - b)" if paired else "diff (a - b)"
@@ -135,100 +223,51 @@ def _test_table(tests: list[DirectionalTest], a_name: str, b_name: str) -> list[
         verdict = t.verdict()
         shown = f"**{verdict}**" if verdict == NOT_HELD else verdict
         out.append(
-            f"| {t.label} | {n} | {_fmt(t.mean_a, t.se_a)} | {_fmt(t.mean_b, t.se_b)} | "
-            f"{_fmt(t.diff_mean, t.diff_se)} | {_p(t.p_t)} | {_p(t.p_rank)} | "
-            f"{_p(t.p_t_holm)} / {_p(t.p_rank_holm)} | {shown} |"
+            f"| {t.label} | {n} | {mean_se(t.mean_a, t.se_a)} | {mean_se(t.mean_b, t.se_b)} | "
+            f"{mean_se(t.diff_mean, t.diff_se)} | {p_value(t.p_t)} | {p_value(t.p_rank)} | "
+            f"{p_value(t.p_t_holm)} / {p_value(t.p_rank_holm)} | {shown} |"
         )
     return out
 
 
-def _claim(
-    number: int, key: str, detail: str, tests: list[DirectionalTest], a: str, b: str, note: str
-) -> list[str]:
-    tests = holm_family(tests)
-    lines = _heading(number, key, detail)
-    if note:
-        lines += [note, ""]
-    lines += [_verdict_line(tests), ""]
-    return [*lines, *_test_table(tests, a, b), ""]
+def evaluate(statement: Statement, data: Data, number: int) -> Lines:
+    """The report section of ``statement``: heading, the tables before, the note, the verdict
+    over its Holm-corrected comparisons, their table, the tables after."""
+    if statement.render is not None:
+        return statement.render(data, number)
+    found = statement.comparisons(data)
+    if found is None:
+        needs = statement.needs
+        return _missing(number, statement, needs if isinstance(needs, str) else needs(data))
+    tests = holm_family(found.tests)
+    lines = _heading(number, statement, found.detail)
+    if statement.before is not None:
+        lines += [*statement.before(data), ""]
+    if statement.note:
+        lines += [statement.note, ""]
+    a, b = statement.a.format(**found.fields), statement.b.format(**found.fields)
+    lines += [_verdict_line(tests), "", *_test_table(tests, a, b), ""]
+    if statement.after is not None:
+        lines += statement.after(data)
+    return lines
 
 
-def _missing(number: int, key: str, name: str) -> list[str]:
+# ---- what some statements add beside their comparisons ----------------------------------------
+def _representative_run(data: Data) -> Lines:
+    """Statement 2: the run Fig. pulled_arm_transition shows."""
+    if "site-transitions" not in data:
+        return []
+    st = data["site-transitions"]["steps"]
+    run, gain = representative_run(st, "aif/psda", "aif/none")
+    f = best_site_fraction(st[st.run == run]).set_index("agent").fraction
+    n_runs = st.run.nunique()
     return [
-        *_heading(number, key, "not run"),
-        f"_Not checked: the `{name}` experiment has no results in this directory._",
+        f"Fig. pulled_arm_transition ({_runs_detail(st)} of the site-transitions study) "
+        f"shows run {run}: the run whose gain in the fraction of steps on the best site "
+        f"(AIF with minus without reports) is the (lower) median of the {n_runs} runs, "
+        f"{gain:+.2f} (with {f['aif/psda']:.2f}, without {f['aif/none']:.2f}).",
         "",
     ]
-
-
-def _scenarios(steps: pd.DataFrame) -> list[str]:
-    """The scenarios of ``steps`` in order of first appearance (vectorised: a sweep's steps
-    are millions of rows)."""
-    return [str(s) for s in pd.unique(steps.scenario)]
-
-
-def _fp_of(steps: pd.DataFrame, scen: str) -> float:
-    return float(steps[steps.scenario == scen].fp_rate.iloc[0])
-
-
-# ----------------------------------------------------------------------------- statements
-def s_reports_lower_regret(data: dict[str, Any], number: int) -> list[str]:
-    key = "reports-lower-regret"
-    if "human-benefit" not in data:
-        return _missing(number, key, "human-benefit")
-    steps = data["human-benefit"]["steps"]
-    tests = []
-    for scen in _scenarios(steps):
-        wide = _finals(steps, scen)
-        for p in HUMAN_BENEFIT_POLICIES:
-            tests.append(_paired(wide, f"{p}/psda", f"{p}/none", f"{scen}, {NAMES[p]}"))
-    return _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = with reports",
-        "b = without",
-        "Final regret with the reports (PSDA assuming FP = 0, i.e. naive fusion) against "
-        "without, per case and method; claimed direction a < b.",
-    )
-
-
-def s_best_site(data: dict[str, Any], number: int) -> list[str]:
-    key = "best-site-more-often"
-    if "human-benefit" not in data:
-        return _missing(number, key, "human-benefit")
-    steps = data["human-benefit"]["steps"]
-    frac = best_site_fraction(steps)
-    tests = []
-    for scen in _scenarios(steps):
-        wide = frac[frac.scenario == scen].pivot(index="run", columns="agent", values="fraction")
-        for p in ("aif", "ts"):
-            tests.append(_paired(wide, f"{p}/psda", f"{p}/none", f"{scen}, {NAMES[p]}", "greater"))
-    lines = _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = with reports",
-        "b = without",
-        "Fraction of the T steps spent on the best site (regret increment 0), over all runs "
-        "of the human-benefit study, with against without the reports; claimed direction "
-        "a > b.",
-    )
-    if "site-transitions" in data:
-        st = data["site-transitions"]["steps"]
-        run, gain = representative_run(st, "aif/psda", "aif/none")
-        f = best_site_fraction(st[st.run == run]).set_index("agent").fraction
-        n_runs = st.run.nunique()
-        lines += [
-            f"Fig. pulled_arm_transition ({_runs_detail(st)} of the site-transitions study) "
-            f"shows run {run}: the run whose gain in the fraction of steps on the best site "
-            f"(AIF with minus without reports) is the (lower) median of the {n_runs} runs, "
-            f"{gain:+.2f} (with {f['aif/psda']:.2f}, without {f['aif/none']:.2f}).",
-            "",
-        ]
-    return lines
 
 
 def _with_reports_means(steps: pd.DataFrame) -> pd.DataFrame:
@@ -237,14 +276,12 @@ def _with_reports_means(steps: pd.DataFrame) -> pd.DataFrame:
     return fin.groupby(["scenario", "agent"], sort=False).regret.mean().unstack()
 
 
-def s_aif_ts_best(data: dict[str, Any], number: int) -> list[str]:
-    key = "aif-ts-best"
-    if "human-benefit" not in data:
-        return _missing(number, key, "human-benefit")
+def _ranks(data: Data) -> Lines:
+    """Statement 3: every method's rank by mean final regret with the reports."""
     steps = data["human-benefit"]["steps"]
     means = _with_reports_means(steps)
     cols = [f"{p}/psda" for p in HUMAN_BENEFIT_POLICIES if f"{p}/psda" in means.columns]
-    rank_lines = [
+    lines = [
         "Rank of each method by mean final regret with the reports (1 = lowest regret):",
         "",
         "| case | " + " | ".join(NAMES[c.split("/")[0]] for c in cols) + " |",
@@ -253,40 +290,14 @@ def s_aif_ts_best(data: dict[str, Any], number: int) -> list[str]:
     for scen in _scenarios(steps):
         row = means.loc[scen, cols]
         ranks = row.rank(method="min").astype(int)
-        rank_lines.append(
-            f"| {scen} | " + " | ".join(f"{ranks[c]} ({row[c]:.2f})" for c in cols) + " |"
-        )
-    tests = []
-    for scen in _scenarios(steps):
-        wide = _finals(steps, scen)
-        for p in ("aif", "ts"):
-            for alt in ALTERNATIVES:
-                tests.append(
-                    _paired(wide, f"{p}/psda", f"{alt}/psda", f"{scen}, {NAMES[p]} vs {NAMES[alt]}")
-                )
-    lines = _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = AIF or TS",
-        "b = alternative",
-        "AIF and TS against each alternative (eps-greedy, UCB, softmax), all with the "
-        "reports; claimed direction a < b.",
-    )
-    return [*lines[:2], *rank_lines, "", *lines[2:]]
+        lines.append(f"| {scen} | " + " | ".join(f"{ranks[c]} ({row[c]:.2f})" for c in cols) + " |")
+    return lines
 
 
-def s_k5_competitive(data: dict[str, Any], number: int) -> list[str]:
-    key = "k5-most-competitive"
-    if "human-benefit" not in data:
-        return _missing(number, key, "human-benefit")
-    steps = data["human-benefit"]["steps"]
-    scens = _scenarios(steps)
-    k5 = next((s for s in scens if s.startswith("K5-")), None)
-    if k5 is None:
-        return _missing(number, key, "human-benefit (K = 5)")
+def _margins(steps: pd.DataFrame) -> tuple[dict[str, np.ndarray], Lines]:
+    """Statement 4: per case, AIF's paired margin over the best alternative, and its table."""
     means = _with_reports_means(steps)
+    fin = final_regret(steps)
     table = [
         "AIF's margin over the best alternative (the non-AIF method of lowest mean final "
         "regret, with the reports): margin = regret(best alternative) - regret(AIF), paired "
@@ -296,213 +307,95 @@ def s_k5_competitive(data: dict[str, Any], number: int) -> list[str]:
         "| --- | ---: | --- | ---: | ---: |",
     ]
     margins: dict[str, np.ndarray] = {}
-    for scen in scens:
+    for scen in _scenarios(steps):
         alts = [f"{p}/psda" for p in HUMAN_BENEFIT_POLICIES if p != "aif"]
         best = str(means.loc[scen, alts].idxmin())
-        wide = _finals(steps, scen)
-        pair = wide[["aif/psda", best]].dropna()
-        m = (pair[best] - pair["aif/psda"]).to_numpy()
-        margins[scen] = m
-        se = standard_error(m)
+        aif, alt = paired_runs(fin, (scen, "aif/psda"), (scen, best))
+        margins[scen] = m = alt - aif
         table.append(
-            f"| {scen} | {_fmt(pair['aif/psda'].mean(), pair['aif/psda'].sem())} | "
-            f"{NAMES[best.split('/')[0]]} | {_fmt(pair[best].mean(), pair[best].sem())} | "
-            f"{_fmt(float(m.mean()), se)} |"
+            f"| {scen} | {mean_se(float(aif.mean()), standard_error(aif))} | "
+            f"{NAMES[best.split('/')[0]]} | {mean_se(float(alt.mean()), standard_error(alt))} | "
+            f"{mean_se(float(m.mean()), standard_error(m))} |"
         )
+    return margins, table
+
+
+def _k5(steps: pd.DataFrame) -> str | None:
+    return next((s for s in _scenarios(steps) if s.startswith("K5-")), None)
+
+
+def _margin_comparisons(data: Data) -> Found | None:
+    """Statement 4: the margin at K = 5 against each other case's (independent runs)."""
+    steps = data["human-benefit"]["steps"] if "human-benefit" in data else None
+    k5 = None if steps is None else _k5(steps)
+    if steps is None or k5 is None:
+        return None
+    margins, _ = _margins(steps)
     tests = [
-        directional_test(margins[k5], margins[s], "less", paired=False, label=f"margin {k5} vs {s}")
-        for s in scens
+        two_sample_comparison(margins[k5], margins[s], "less", label=f"margin {k5} vs {s}")
+        for s in margins
         if s != k5
     ]
-    lines = _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        f"a = margin at {k5}",
-        "b = margin elsewhere",
-        "The cases have independent runs, so the margins are compared unpaired (Welch's t, "
-        "Mann-Whitney U); claimed direction: the margin at K = 5 is the smallest (a < b).",
-    )
-    return [*lines[:2], *table, "", *lines[2:]]
+    return Found(tests, _runs_detail(steps), {"k5": k5})
 
 
-def s_psda(data: dict[str, Any], number: int) -> list[str]:
-    key = "psda"
+def _margin_table(data: Data) -> Lines:
+    return _margins(data["human-benefit"]["steps"])[1]
+
+
+def _assumed_fp_cost(data: Data) -> Lines:
+    """Statement 6: PSDA assuming FP + 0.2 against PSDA assuming the true FP, run by run."""
     if "varying-fp" not in data:
-        return _missing(number, key, "varying-fp")
-    steps = data["varying-fp"]["steps"]
-    tests = []
-    for scen in _scenarios(steps):
-        fp = _fp_of(steps, scen)
-        wide = _finals(steps, scen)
-        for p in ("aif", "ts"):
-            for other in ("naive", "none"):
-                tests.append(
-                    _paired(wide, f"{p}/psda", f"{p}/{other}", f"FP={fp:g}, {NAMES[p]}: vs {other}")
-                )
-    return _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = PSDA",
-        "b = other",
-        "Final regret of PSDA against naive fusion and no reports; claimed direction a < b.",
-    )
-
-
-def s_assumed_fp(data: dict[str, Any], number: int) -> list[str]:
-    key = "assumed-fp"
-    if "assumed-fp" not in data:
-        return _missing(number, key, "assumed-fp")
-    steps = data["assumed-fp"]["steps"]
-    tests = []
-    for scen in _scenarios(steps):
-        sub = steps[steps.scenario == scen]
-        fp, afp = float(sub.fp_rate.iloc[0]), float(sub.assumed_fp_rate.iloc[0])
-        wide = _finals(steps, scen)
-        for p in ("aif", "ts"):
-            for other in ("naive", "none"):
-                tests.append(
-                    _paired(
-                        wide,
-                        f"{p}/psda",
-                        f"{p}/{other}",
-                        f"FP={fp:g} (assumed {afp:g}), {NAMES[p]}: vs {other}",
-                    )
-                )
-    lines = _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = PSDA, assumed FP too high",
-        "b = other",
-        "The paper's footnote: agents need not know the FP rate exactly as long as the "
-        "assumed rate is above the true one. Checked as: PSDA assuming an FP 0.2 above the "
-        "truth still beats naive fusion and no reports; claimed direction a < b.",
-    )
-    if "varying-fp" in data:
-        exact = data["varying-fp"]["steps"]
-        rows = [
-            "What the wrong assumed FP costs: PSDA assuming FP + 0.2 against PSDA assuming the "
-            "true FP, paired run by run (both studies draw the same sites, outcomes and reports "
-            "for run r). Two-sided tests; this is a description, not part of the verdict.",
-            "",
-            "| case | n | assumed FP + 0.2 | exact FP | paired diff | p paired t (two-sided) |",
-            "| --- | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        same_runs = True
-        for scen, scen_exact in zip(_scenarios(steps), _scenarios(exact), strict=False):
-            wa, we = _finals(steps, scen), _finals(exact, scen_exact)
-            if "aif/none" in wa and "aif/none" in we:
-                joined = pd.merge(
-                    wa[["aif/none"]], we[["aif/none"]], left_index=True, right_index=True
-                )
-                same_runs &= bool(np.allclose(joined.iloc[:, 0], joined.iloc[:, 1]))
-            for p in ("aif", "ts"):
-                a = pd.merge(
-                    wa[[f"{p}/psda"]], we[[f"{p}/psda"]], left_index=True, right_index=True
-                )
-                t = directional_test(a.iloc[:, 0], a.iloc[:, 1], "less")
-                p2 = min(1.0, 2 * min(t.p_t, 1 - t.p_t)) if np.isfinite(t.p_t) else float("nan")
-                rows.append(
-                    f"| FP={_fp_of(steps, scen):g}, {NAMES[p]} | {t.n} | "
-                    f"{_fmt(t.mean_a, t.se_a)} | {_fmt(t.mean_b, t.se_b)} | "
-                    f"{_fmt(t.diff_mean, t.diff_se)} | {_p(p2)} |"
-                )
-        rows += [
-            "",
-            "Same runs in both studies (AIF without reports identical run by run): "
-            + ("yes." if same_runs else "**no** (the pairing above is not valid)."),
-            "",
-        ]
-        lines += rows
-    return lines
-
-
-def s_aif_beats_ts(data: dict[str, Any], number: int) -> list[str]:
-    key = "aif-beats-ts"
-    tests: list[DirectionalTest] = []
-    details = []
-    if "varying-fp" in data:
-        steps = data["varying-fp"]["steps"]
-        details.append(f"varying-fp: {_runs_detail(steps)}")
-        for scen in _scenarios(steps):
-            fp = _fp_of(steps, scen)
-            wide = _finals(steps, scen)
-            for f in ("none", "naive", "psda"):
-                tests.append(_paired(wide, f"aif/{f}", f"ts/{f}", f"FP={fp:g}, fusion {f}"))
-    if "human-benefit" in data:
-        steps = data["human-benefit"]["steps"]
-        k5 = next((s for s in _scenarios(steps) if s.startswith("K5-C3-F4")), None)
-        if k5 is not None:
-            details.append(f"human-benefit: {_runs_detail(steps)}")
-            wide = _finals(steps, k5)
-            for f in ("none", "psda"):
-                tests.append(_paired(wide, f"aif/{f}", f"ts/{f}", f"FP=0, fusion {f}"))
-    if not tests:
-        return _missing(number, key, "varying-fp or human-benefit")
-    return _claim(
-        number,
-        key,
-        "; ".join(details),
-        tests,
-        "a = AIF",
-        "b = TS",
-        "Final regret of AIF against TS with the same fusion; claimed direction a < b.",
-    )
-
-
-def s_early_lead(data: dict[str, Any], number: int) -> list[str]:
-    key = "aif-early-lead"
-    if "asymptotic" not in data:
-        return _missing(number, key, "asymptotic")
-    steps = data["asymptotic"]["steps"]
-    scen = _scenarios(steps)[0]
-    horizon = int(steps.t.max())
-    points = sorted({max(1, horizon // 20), max(1, horizon // 10)})
-    tests = [
-        _paired(_finals(steps, scen, t), "aif/psda", "ts/psda", f"{scen}, t = {t}") for t in points
+        return []
+    steps, exact = data["assumed-fp"]["steps"], data["varying-fp"]["steps"]
+    rows = [
+        "What the wrong assumed FP costs: PSDA assuming FP + 0.2 against PSDA assuming the "
+        "true FP, paired run by run (both studies draw the same sites, outcomes and reports "
+        "for run r). Two-sided tests; this is a description, not part of the verdict.",
+        "",
+        "| case | n | assumed FP + 0.2 | exact FP | paired diff | p paired t (two-sided) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
-    return _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        tests,
-        "a = AIF",
-        "b = TS",
-        "Cumulative regret of AIF against TS early in the long runs, at t = T/20 and T/10; "
-        "claimed direction a < b.",
-    )
+    same_runs = True
+    for scen, scen_exact in zip(_scenarios(steps), _scenarios(exact), strict=False):
+        sub = steps[steps.scenario == scen]
+        both = pd.concat(
+            [
+                final_regret(sub).assign(scenario="assumed"),
+                final_regret(exact[exact.scenario == scen_exact]).assign(scenario="exact"),
+            ]
+        )
+        agents = set(both[both.scenario == "assumed"].agent) & set(
+            both[both.scenario == "exact"].agent
+        )
+        if "aif/none" in agents:
+            wa, we = paired_runs(both, ("assumed", "aif/none"), ("exact", "aif/none"))
+            same_runs &= bool(np.allclose(wa, we))
+        for p in ("aif", "ts"):
+            agent = f"{p}/psda"
+            t = paired_comparison(*paired_runs(both, ("assumed", agent), ("exact", agent)))
+            p2 = min(1.0, 2 * min(t.p_t, 1 - t.p_t)) if np.isfinite(t.p_t) else float("nan")
+            rows.append(
+                f"| FP={float(sub.fp_rate.iloc[0]):g}, {NAMES[p]} | {t.n} | "
+                f"{mean_se(t.mean_a, t.se_a)} | {mean_se(t.mean_b, t.se_b)} | "
+                f"{mean_se(t.diff_mean, t.diff_se)} | {p_value(p2)} |"
+            )
+    rows += [
+        "",
+        "Same runs in both studies (AIF without reports identical run by run): "
+        + ("yes." if same_runs else "**no** (the pairing above is not valid)."),
+        "",
+    ]
+    return rows
 
 
-def s_ts_asymptotic(data: dict[str, Any], number: int) -> list[str]:
-    key = "ts-asymptotic"
+def _bimodality(data: Data, number: int) -> Lines:
+    """Statement 10: not a comparison; the dip test and the mixture BIC of AIF's finals."""
+    statement = STATEMENTS[number - 1]
     if "asymptotic" not in data:
-        return _missing(number, key, "asymptotic")
+        return _missing(number, statement, "asymptotic")
     steps = data["asymptotic"]["steps"]
-    scen = _scenarios(steps)[0]
-    test = _paired(_finals(steps, scen), "ts/psda", "aif/psda", f"{scen}, t = {steps.t.max()}")
-    return _claim(
-        number,
-        key,
-        _runs_detail(steps),
-        [test],
-        "a = TS",
-        "b = AIF",
-        "Final regret of TS against AIF; claimed direction a < b.",
-    )
-
-
-def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
-    key = "aif-bimodal"
-    if "asymptotic" not in data:
-        return _missing(number, key, "asymptotic")
-    steps = data["asymptotic"]["steps"]
-    scen = _scenarios(steps)[0]
-    wide = _finals(steps, scen)
+    fin = final_regret(steps[steps.scenario == _scenarios(steps)[0]])
     rows = [
         "| agent | n | Sarle's b | dip | dip p (null: unimodal) | BIC 1 comp. | BIC 2 comp. | "
         "ΔBIC (1 - 2) | 2-comp. fit: weight, mean (sd) | two-means split |",
@@ -510,7 +403,7 @@ def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
     ]
     result: dict[str, tuple[float, float]] = {}
     for agent in ("aif/psda", "ts/psda"):
-        x = wide[agent].dropna().to_numpy()
+        x = fin[fin.agent == agent].regret.dropna().to_numpy()
         bc = bimodality_coefficient(x)
         dip, p = dip_test(x)
         fit = gaussian_mixture_bic(x)
@@ -523,7 +416,7 @@ def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
         lo = x[~high].mean() if (~high).any() else float("nan")
         hi = x[high].mean() if high.any() else float("nan")
         rows.append(
-            f"| {agent} | {x.size} | {bc:.3f} | {dip:.4f} | {_p(p)} | {fit.bic1:.1f} | "
+            f"| {agent} | {x.size} | {bc:.3f} | {dip:.4f} | {p_value(p)} | {fit.bic1:.1f} | "
             f"{fit.bic2:.1f} | {fit.delta:.1f} | {comps} | at {thr:.1f}: {int((~high).sum())} "
             f"runs mean {lo:.1f}, {int(high.sum())} runs mean {hi:.1f} |"
         )
@@ -535,7 +428,7 @@ def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
     else:
         verdict = NOT_HELD
     return [
-        *_heading(number, key, _runs_detail(steps)),
+        *_heading(number, statement, _runs_detail(steps)),
         "Final regrets of AIF (and of TS for comparison). Sarle's coefficient above 5/9 "
         "suggests bimodality but is also high for skewed unimodal samples; the two-means split "
         "always finds two clusters, and a 2-component Gaussian mixture (ΔBIC > 0) also fits "
@@ -544,24 +437,175 @@ def s_bimodal(data: dict[str, Any], number: int) -> list[str]:
         "ΔBIC > 10; held in sign only when just one of the two favours two modes; did not hold "
         "otherwise.",
         "",
-        f"**Verdict: {verdict}.** AIF: dip p = {_p(p_aif)}, ΔBIC = {delta_aif:.1f}.",
+        f"**Verdict: {verdict}.** AIF: dip p = {p_value(p_aif)}, ΔBIC = {delta_aif:.1f}.",
         "",
         *rows,
         "",
     ]
 
 
-STATEMENT_FUNCS: tuple[Callable[[dict[str, Any], int], list[str]], ...] = (
-    s_reports_lower_regret,
-    s_best_site,
-    s_aif_ts_best,
-    s_k5_competitive,
-    s_psda,
-    s_assumed_fp,
-    s_aif_beats_ts,
-    s_early_lead,
-    s_ts_asymptotic,
-    s_bimodal,
+def _early(horizon: int) -> list[int]:
+    return sorted({max(1, horizon // 20), max(1, horizon // 10)})
+
+
+_POLICY = ("p", HUMAN_BENEFIT_POLICIES)
+_AIF_TS = ("p", ("aif", "ts"))
+_VS_OTHER = ("other", ("naive", "none"))
+
+#: The statements of Sec. IV-C, in the paper's order.
+STATEMENTS: tuple[Statement, ...] = (
+    Statement(
+        "reports-lower-regret",
+        "the scientists' reports lower the regret of every method at FP = 0",
+        "a = with reports",
+        "b = without",
+        "Final regret with the reports (PSDA assuming FP = 0, i.e. naive fusion) against "
+        "without, per case and method; claimed direction a < b.",
+        pairs=(Pairs("human-benefit", "{p}/psda", "{p}/none", "{scen}, {p_name}", (_POLICY,)),),
+        needs="human-benefit",
+    ),
+    Statement(
+        "best-site-more-often",
+        "with the reports the best site is picked more often",
+        "a = with reports",
+        "b = without",
+        "Fraction of the T steps spent on the best site (regret increment 0), over all runs "
+        "of the human-benefit study, with against without the reports; claimed direction "
+        "a > b.",
+        direction="greater",
+        pairs=(
+            Pairs(
+                "human-benefit",
+                "{p}/psda",
+                "{p}/none",
+                "{scen}, {p_name}",
+                (_AIF_TS,),
+                metric="best-site",
+            ),
+        ),
+        after=_representative_run,
+        needs="human-benefit",
+    ),
+    Statement(
+        "aif-ts-best",
+        "AIF and TS are the best methods with the reports",
+        "a = AIF or TS",
+        "b = alternative",
+        "AIF and TS against each alternative (eps-greedy, UCB, softmax), all with the "
+        "reports; claimed direction a < b.",
+        pairs=(
+            Pairs(
+                "human-benefit",
+                "{p}/psda",
+                "{alt}/psda",
+                "{scen}, {p_name} vs {alt_name}",
+                (_AIF_TS, ("alt", ALTERNATIVES)),
+            ),
+        ),
+        before=_ranks,
+        needs="human-benefit",
+    ),
+    Statement(
+        "k5-most-competitive",
+        "K = 5 is where the alternatives are most competitive with AIF",
+        "a = margin at {k5}",
+        "b = margin elsewhere",
+        "The cases have independent runs, so the margins are compared unpaired (Welch's t, "
+        "Mann-Whitney U); claimed direction: the margin at K = 5 is the smallest (a < b).",
+        compare=_margin_comparisons,
+        before=_margin_table,
+        needs=lambda data: "human-benefit (K = 5)" if "human-benefit" in data else "human-benefit",
+    ),
+    Statement(
+        "psda",
+        "PSDA beats naive fusion and no reports, for AIF and TS, at FP = 0.2, 0.4, 0.6",
+        "a = PSDA",
+        "b = other",
+        "Final regret of PSDA against naive fusion and no reports; claimed direction a < b.",
+        pairs=(
+            Pairs(
+                "varying-fp",
+                "{p}/psda",
+                "{p}/{other}",
+                "FP={fp:g}, {p_name}: vs {other}",
+                (_AIF_TS, _VS_OTHER),
+            ),
+        ),
+        needs="varying-fp",
+    ),
+    Statement(
+        "assumed-fp",
+        "the assumed FP need not be exact if it is above the true one (footnote)",
+        "a = PSDA, assumed FP too high",
+        "b = other",
+        "The paper's footnote: agents need not know the FP rate exactly as long as the "
+        "assumed rate is above the true one. Checked as: PSDA assuming an FP 0.2 above the "
+        "truth still beats naive fusion and no reports; claimed direction a < b.",
+        pairs=(
+            Pairs(
+                "assumed-fp",
+                "{p}/psda",
+                "{p}/{other}",
+                "FP={fp:g} (assumed {afp:g}), {p_name}: vs {other}",
+                (_AIF_TS, _VS_OTHER),
+            ),
+        ),
+        after=_assumed_fp_cost,
+        needs="assumed-fp",
+    ),
+    Statement(
+        "aif-beats-ts",
+        "AIF beats TS (K = 5, C = 3, F = 4)",
+        "a = AIF",
+        "b = TS",
+        "Final regret of AIF against TS with the same fusion; claimed direction a < b.",
+        pairs=(
+            Pairs(
+                "varying-fp",
+                "aif/{f}",
+                "ts/{f}",
+                "FP={fp:g}, fusion {f}",
+                (("f", ("none", "naive", "psda")),),
+            ),
+            Pairs(
+                "human-benefit",
+                "aif/{f}",
+                "ts/{f}",
+                "FP=0, fusion {f}",
+                (("f", ("none", "psda")),),
+                prefix="K5-C3-F4",
+                first=True,
+            ),
+        ),
+        needs="varying-fp or human-benefit",
+    ),
+    Statement(
+        "aif-early-lead",
+        "in the long runs AIF is ahead of TS at first",
+        "a = AIF",
+        "b = TS",
+        "Cumulative regret of AIF against TS early in the long runs, at t = T/20 and T/10; "
+        "claimed direction a < b.",
+        pairs=(
+            Pairs("asymptotic", "aif/psda", "ts/psda", "{scen}, t = {t}", first=True, at=_early),
+        ),
+        needs="asymptotic",
+    ),
+    Statement(
+        "ts-asymptotic",
+        "in the long runs TS's mean regret ends below AIF's",
+        "a = TS",
+        "b = AIF",
+        "Final regret of TS against AIF; claimed direction a < b.",
+        pairs=(Pairs("asymptotic", "ts/psda", "aif/psda", "{scen}, t = {T}", first=True),),
+        needs="asymptotic",
+    ),
+    Statement(
+        "aif-bimodal",
+        "AIF's final regrets in the long runs are bimodal",
+        render=_bimodality,
+        needs="asymptotic",
+    ),
 )
 
 
@@ -678,13 +722,13 @@ def write_report(out: Path, data: dict[str, Any], timings: dict[str, dict[str, A
         lines += [f"| total | | | | | {total:.1f} s ({total / 60:.1f} min) |", ""]
     summary = ["## Summary", "", "| # | statement | verdict |", "| ---: | --- | --- |"]
     body: list[str] = []
-    for number, func in enumerate(STATEMENT_FUNCS, start=1):
-        part = func(data, number)
+    for number, statement in enumerate(STATEMENTS, start=1):
+        part = evaluate(statement, data, number)
         verdict = next(
             (ln.split("**Verdict: ")[1].split(".**")[0] for ln in part if "**Verdict: " in ln),
             "not checked",
         )
-        summary.append(f"| {number} | {STATEMENTS[number - 1][1]} | {verdict} |")
+        summary.append(f"| {number} | {statement.heading} | {verdict} |")
         body += part
     lines += [*summary, "", *body]
     lines += decision_times(data)

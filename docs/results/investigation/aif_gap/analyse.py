@@ -22,9 +22,9 @@ import pandas as pd
 from oacmab.analysis import (
     bimodality_coefficient,
     dip_test,
-    directional_test,
     gaussian_mixture_bic,
     holm_family,
+    paired_comparison,
 )
 
 BASE = "aif/psda"
@@ -71,7 +71,7 @@ def main(directory: str) -> None:
         print(f"## {case} ({n} runs, FP = 0, with the reports)\n")
         tests = holm_family(
             [
-                directional_test(wide[a].to_numpy(), wide[BASE].to_numpy(), "less", label=a)
+                paired_comparison(wide[a].to_numpy(), wide[BASE].to_numpy(), "less", label=a)
                 for a in agents
                 if a != BASE
             ]
@@ -121,7 +121,7 @@ def main(directory: str) -> None:
         )
         if "aif-prior1/psda" in wide:
             for b in ("egreedy/psda", "softmax/psda", "greedy-bayes/psda"):
-                t = directional_test(wide["aif-prior1/psda"], wide[b], "less")
+                t = paired_comparison(wide["aif-prior1/psda"], wide[b], "less")
                 print(
                     f"- aif-prior1/psda minus {b}: {t.diff_mean:+.2f} ± {t.diff_se:.2f} "
                     f"(one-sided p: t {t.p_t:.2g}, Wilcoxon {t.p_rank:.2g})"
