@@ -84,7 +84,7 @@ def _sections(report: str) -> dict[str, str]:
 def test_report_has_every_statement_with_its_table(reproduced) -> None:
     out, _ = reproduced
     sections = _sections((out / "report.md").read_text())
-    for number, (_, heading) in enumerate(STATEMENTS, start=1):
+    for number, heading in enumerate((s.heading for s in STATEMENTS), start=1):
         match = [h for h in sections if h.startswith(f"Statement {number}: {heading} (")]
         assert len(match) == 1, f"no section for statement {number}: {heading}"
         body = sections[match[0]]
@@ -296,3 +296,15 @@ def test_cli_bad_input_one_line_no_traceback(tmp_path: Path, args: list[str], ne
     assert needle in lines[0]
     assert "Traceback" not in done.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_the_reports_number_formats() -> None:
+    """The one set of formatting helpers: mean ± s.e. (the mean alone for one run), p-values
+    to two significant digits, 'n/a' for an undefined test, an optional floor."""
+    from oacmab.reproduce.markdown import mean_se, p_value
+
+    assert mean_se(12.3456, 0.5678) == "12.35 ± 0.57"
+    assert mean_se(1.0, float("nan")) == "1.00"
+    assert p_value(0.012345) == "0.012" and p_value(3.4e-5) == "3.4e-05"
+    assert p_value(3.4e-5, floor=True) == "< 1e-4" and p_value(2e-4, floor=True) == "0.0002"
+    assert p_value(float("nan")) == "n/a" and p_value(float("nan"), floor=True) == "n/a"

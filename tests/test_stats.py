@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -195,6 +197,10 @@ def test_confidence_intervals_match_scipy_and_a_hand_computation() -> None:
     # constant differences: a zero-width interval; one run: undefined
     c = paired_comparison(A, A - 1.0, "greater")
     assert c.ci_low == c.ci_high == pytest.approx(1.0) and c.p_t == 0.0
+    with warnings.catch_warnings():  # scipy's t test of constant samples warns
+        warnings.simplefilter("ignore", RuntimeWarning)
+        flat = two_sample_comparison([1.0, 1.0], [3.0, 3.0, 3.0], "less")
+    assert flat.ci_low == flat.ci_high == -2.0
     one = paired_comparison([1.0], [2.0], "less")
     assert np.isnan(one.ci_low) and np.isnan(one.p_t) and one.verdict() == HELD_SIGN
 

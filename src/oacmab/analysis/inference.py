@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from math import inf
 from typing import Literal
 
 import numpy as np
@@ -116,7 +117,7 @@ def _check_direction(direction: str) -> None:
 def _t_interval(estimate: float, se: float, df: float) -> tuple[float, float]:
     """``estimate`` ± the two-sided :data:`CONFIDENCE` t quantile with ``df`` degrees of
     freedom times ``se``; NaN where ``se`` or ``df`` is undefined."""
-    if not (np.isfinite(se) and np.isfinite(df) and df > 0):
+    if not (np.isfinite(se) and df > 0):  # NaN df (undefined) fails df > 0
         return float("nan"), float("nan")
     half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, df)) * se
     return estimate - half, estimate + half
@@ -124,6 +125,44 @@ def _t_interval(estimate: float, se: float, df: float) -> tuple[float, float]:
 
 def _mean(x: np.ndarray) -> float:
     return float(x.mean()) if x.size else float("nan")
+
+
+def _comparison(
+    kind: TestKind,
+    xa: np.ndarray,
+    xb: np.ndarray,
+    estimate: tuple[float, float, float],
+    p_t: float,
+    p_rank: float,
+    direction: Direction,
+    label: str,
+    names: tuple[str, str],
+    decided_by: DecidedBy,
+) -> Comparison:
+    """The :class:`Comparison` of samples ``xa``, ``xb`` whose test found ``estimate`` =
+    (mean difference, its standard error, degrees of freedom) and the p-values."""
+    diff_mean, diff_se, df = estimate
+    ci_low, ci_high = _t_interval(diff_mean, diff_se, df)
+    return Comparison(
+        label=label,
+        a=names[0],
+        b=names[1],
+        direction=direction,
+        kind=kind,
+        n_a=int(xa.size),
+        n_b=int(xb.size),
+        mean_a=_mean(xa),
+        se_a=standard_error(xa),
+        mean_b=_mean(xb),
+        se_b=standard_error(xb),
+        diff_mean=diff_mean,
+        diff_se=diff_se,
+        ci_low=ci_low,
+        ci_high=ci_high,
+        p_t=p_t,
+        p_rank=p_rank,
+        decided_by=decided_by,
+    )
 
 
 def paired_comparison(
@@ -146,7 +185,6 @@ def paired_comparison(
         raise ValueError(f"paired samples need the same 1-D shape, got {xa.shape}, {xb.shape}")
     d = xa - xb
     diff_mean = _mean(d)
-    diff_se = standard_error(d)
     if d.size > 1 and np.any(d != 0):
         p_rank = float(stats.wilcoxon(xa, xb, alternative=direction).pvalue)
         p_t = (
@@ -156,27 +194,8 @@ def paired_comparison(
         )
     else:
         p_t = p_rank = float("nan")
-    ci_low, ci_high = _t_interval(diff_mean, diff_se, d.size - 1)
-    return Comparison(
-        label=label,
-        a=names[0],
-        b=names[1],
-        direction=direction,
-        kind="paired",
-        n_a=int(xa.size),
-        n_b=int(xb.size),
-        mean_a=_mean(xa),
-        se_a=standard_error(xa),
-        mean_b=_mean(xb),
-        se_b=standard_error(xb),
-        diff_mean=diff_mean,
-        diff_se=diff_se,
-        ci_low=ci_low,
-        ci_high=ci_high,
-        p_t=p_t,
-        p_rank=p_rank,
-        decided_by=decided_by,
-    )
+    estimate = (diff_mean, standard_error(d), float(d.size - 1))
+    return _comparison("paired", xa, xb, estimate, p_t, p_rank, direction, label, names, decided_by)
 
 
 def two_sample_comparison(
@@ -193,36 +212,17 @@ def two_sample_comparison(
     _check_direction(direction)
     xa = np.asarray(a, dtype=float).ravel()
     xb = np.asarray(b, dtype=float).ravel()
-    se_a, se_b = standard_error(xa), standard_error(xb)
-    diff_mean = _mean(xa) - _mean(xb)
-    diff_se = float(np.hypot(se_a, se_b))
+    va, vb = standard_error(xa) ** 2, standard_error(xb) ** 2
     if xa.size > 1 and xb.size > 1:
         p_t = float(stats.ttest_ind(xa, xb, equal_var=False, alternative=direction).pvalue)
         p_rank = float(stats.mannwhitneyu(xa, xb, alternative=direction).pvalue)
-        va, vb = se_a**2, se_b**2  # Welch-Satterthwaite degrees of freedom
-        df = (va + vb) ** 2 / (va**2 / (xa.size - 1) + vb**2 / (xb.size - 1))
+        # Welch-Satterthwaite degrees of freedom (any, for two constant samples: se 0)
+        df = (va + vb) ** 2 / (va**2 / (xa.size - 1) + vb**2 / (xb.size - 1)) if va + vb else inf
     else:
         p_t = p_rank = df = float("nan")
-    ci_low, ci_high = _t_interval(diff_mean, diff_se, df)
-    return Comparison(
-        label=label,
-        a=names[0],
-        b=names[1],
-        direction=direction,
-        kind="two-sample",
-        n_a=int(xa.size),
-        n_b=int(xb.size),
-        mean_a=_mean(xa),
-        se_a=se_a,
-        mean_b=_mean(xb),
-        se_b=se_b,
-        diff_mean=diff_mean,
-        diff_se=diff_se,
-        ci_low=ci_low,
-        ci_high=ci_high,
-        p_t=p_t,
-        p_rank=p_rank,
-        decided_by=decided_by,
+    estimate = (_mean(xa) - _mean(xb), float(np.hypot(standard_error(xa), standard_error(xb))), df)
+    return _comparison(
+        "two-sample", xa, xb, estimate, p_t, p_rank, direction, label, names, decided_by
     )
 
 

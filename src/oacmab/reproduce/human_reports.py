@@ -22,7 +22,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..analysis import final_regret, holm_family, paired_comparison, paired_runs
+from ..analysis import (
+    final_regret,
+    final_regret_table,
+    holm_family,
+    paired_comparison,
+    paired_runs,
+)
 from .markdown import p_value
 
 #: The reporters experiment's scientists: (name, true FP), equal shares.
@@ -133,12 +139,6 @@ def claims(name: str) -> list[Claim]:
                     ),
                 ]
     return out
-
-
-def summary_table(steps: pd.DataFrame) -> pd.DataFrame:
-    """Mean, s.e. and n of the final regret per (scenario, agent)."""
-    g = final_regret(steps).groupby(["scenario", "agent"])["regret"]
-    return pd.DataFrame({"mean": g.mean(), "se": g.sem(), "n": g.count()}).reset_index()
 
 
 def comparison_table(name: str, steps: pd.DataFrame) -> pd.DataFrame:
@@ -267,7 +267,7 @@ def section_from(name: str, steps: pd.DataFrame, reports: pd.DataFrame) -> str:
         "by run (common random numbers), one-sided paired t-test of the claimed direction "
         "(diff = worse - better; verdict 'held (significant)' at p < 0.05).\n"
     )
-    parts.append(_md_table(summary_table(steps)))
+    parts.append(_md_table(final_regret_table(steps)))
     parts.append("")
     parts.append(_md_table(comparison_table(name, steps)))
     if name == "reporters":
