@@ -284,8 +284,8 @@ def _moments_loop(means, covs, x):
 def test_logit_moments_are_the_plain_loop_bit_for_bit(
     n_ctx: int, n_labels: int, n_mix: int
 ) -> None:
-    """Vector lanes and the scalar loop agree bitwise, also on stacks that end their buffer
-    (the loads past a row must stay inside it), read-only and non-contiguous ones; NumPy's
+    """The compiled loops and the documented order of operations in Python floats agree
+    bitwise (nothing reassociated), also on read-only and non-contiguous stacks; NumPy's
     A Sigma A' agrees to rounding."""
     rng = np.random.default_rng(n_ctx * 100 + n_labels)
     d = n_ctx * n_labels

@@ -27,9 +27,8 @@ an outcome with :math:`q(o) = 0` contributes 0 to the risk (:math:`0 \log 0 = 0`
 computed on its own, in a fixed order, so its values do not depend on the other arms of the
 batch (the lockstep simulator relies on it).
 
-The :math:`K M F` exponentials :math:`w_u\mathcal{C}_u(o) / e^{\text{peak}(o)}` use the
-polynomial ``exp`` of :mod:`oacmab._simd` (within 1 ulp, inlined and vectorised over o; 0 below
-:math:`e^{-708}`, which cannot change a sum holding the peak's term 1) instead of libm's.
+Plain loops with NumPy's elementary functions, no fastmath: every value is a fixed sequence of
+IEEE operations and calls of the C library's ``exp`` and ``log``.
 """
 
 from __future__ import annotations
@@ -39,7 +38,6 @@ import math
 import numpy as np
 from numba import njit
 
-from .._simd import exp
 from .._validate import FloatArray, IntArray
 
 
@@ -50,7 +48,7 @@ def efe_tail(
     kl: FloatArray,
     log_pref: FloatArray,
     renormalize: bool,
-) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Risk (K,), ambiguity (K,) and q(o) (K, F) of K arms; see the module docstring."""
     n_arms, n_mix, n_labels = log_c.shape
     risk = np.empty(n_arms)
@@ -80,14 +78,14 @@ def efe_tail(
                 continue
             for o in range(n_labels):
                 lc = log_c[k, u, o]
-                e = exp(lw + lc - peak[o])
+                e = np.exp(lw + lc - peak[o])
                 total[o] += e
                 weighted[o] += 0.0 if e == 0.0 else e * (lc + kl[k, u, o])
         amb = 0.0
         for o in range(n_labels):
-            scale = math.exp(peak[o])
+            scale = np.exp(peak[o])
             amb += scale * weighted[o]
-            log_q[o] = math.log(total[o]) + peak[o]
+            log_q[o] = np.log(total[o]) + peak[o]
         amb = -amb
         if renormalize:
             top = -np.inf
@@ -97,14 +95,14 @@ def efe_tail(
                 top = 0.0
             z = 0.0
             for o in range(n_labels):
-                z += math.exp(log_q[o] - top)
-            log_z = math.log(z) + top
+                z += np.exp(log_q[o] - top)
+            log_z = np.log(z) + top
             for o in range(n_labels):
                 log_q[o] -= log_z
-            amb *= math.exp(-log_z)
+            amb *= np.exp(-log_z)
         r = 0.0
         for o in range(n_labels):
-            qo = math.exp(log_q[o])
+            qo = np.exp(log_q[o])
             q[k, o] = qo
             r += 0.0 if qo == 0.0 else qo * (log_q[o] - log_pref[o])
         risk[k] = r
@@ -115,7 +113,7 @@ def efe_tail(
 @njit(cache=True, error_model="numpy")
 def pad_mixands(
     rows_log_w: FloatArray, rows_log_c: FloatArray, rows_kl: FloatArray, n_mix: IntArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:  # pragma: no cover - compiled
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     r"""Rows of P = sum_k M_k mixands, arms in order (log_w (P,), log_c and kl (P, F)), into
     the padded (K, M) and (K, M, F) arrays of :func:`efe_tail`, M = max_k M_k; padded mixands
     get log weight :math:`-\infty`, log C 0 and KL 0. ``n_mix`` (K,) holds the counts M_k."""

@@ -20,13 +20,11 @@ Floating point, stated once:
   symmetric whatever order a pair was evaluated in, and costs that are equal in exact
   arithmetic because two mixands are copies of each other are equal in floating point: the
   tie rule (lexicographically smallest pair) decides them, not rounding.
-* ``log|P|`` is ``2 sum_k log L_kk`` of a Cholesky factor, right-looking and two columns at a
-  time, so that the inner loops are independent row updates run in ``VW``-lane vectors
-  (:mod:`oacmab._simd`: lane by lane the scalar IEEE operations); each entry is still
-  updated in the order ``k = 0, 1, ...`` of the textbook dot-product form. The work arrays
-  carry ``VW`` columns of zero padding so that a row is processed in whole vectors from any
-  start (the padding stays zero). When a pivot is not > 0 (or NaN) the factorisation stops
-  and ``log|P| = -inf``.
+* ``log|P|`` is ``2 sum_k log L_kk`` of a Cholesky factor, right-looking (after column k
+  is scaled, it is subtracted from the rows below it, whose entries are independent, so the
+  compiler may vectorise that loop); each entry is still updated in the order
+  ``k = 0, 1, ...`` of the textbook dot-product form. When a pivot is not > 0 (or NaN) the
+  factorisation stops and ``log|P| = -inf``.
   ``numpy.linalg.slogdet``, used before, gave ``-inf`` for sign <= 0, i.e. for a singular
   matrix and an indefinite one with an odd number of negative eigenvalues; Cholesky gives
   ``-inf`` for those and also for an indefinite matrix with an even number (where slogdet
@@ -52,68 +50,39 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .._simd import VW, vload, vsplat, vstore
 from .._validate import FloatArray, IntArray
 from ._greedy import check_max_components
 
 
 @njit(cache=True, error_model="numpy")
-def _chol_logdet(s: FloatArray) -> float:  # pragma: no cover - compiled
-    """``log|S|`` of the SPD ``S`` (d, d) held in the upper triangle of ``s`` (d, d + VW)
-    (``s[l, k]``, ``k >= l``; row l becomes column l of the lower factor), by Cholesky;
-    destroys ``s``. Columns d.. of ``s`` are zero padding (they stay zero), so a row is
-    processed in whole vectors from any start. ``-inf`` when a pivot is not positive
-    (singular or indefinite to working precision)."""
-    d, width = s.shape
+def _chol_logdet(s: FloatArray) -> float:
+    """``log|S|`` of the SPD ``S`` (d, d) held in the upper triangle of ``s`` (``s[l, k]``,
+    ``k >= l``; row l becomes column l of the lower factor), by Cholesky; destroys ``s``.
+    ``-inf`` when a pivot is not positive (singular or indefinite to working precision)."""
+    d = s.shape[0]
     acc = 0.0
-    j = 0
-    while j < d:
-        # columns j and j + 1 (when there is one) together: row j + 1 is updated by column
-        # j and factored first, then each later row is updated by both in one pass, entry
-        # by entry in the order j, j + 1 (the operations of one column at a time)
+    for j in range(d):
         piv = s[j, j]
         if not piv > 0.0:
             return -math.inf
         r = math.sqrt(piv)
         acc += math.log(r)
-        vr = vsplat(r)
-        row_j = j * width
-        for t in range(j + 1, d, VW):
-            vstore(s, row_j + t, vload(s, row_j + t) / vr)
-        j1 = j + 1
-        if j1 == d:
-            break
-        row_1 = j1 * width
-        vl = vsplat(s[j, j1])
-        for t in range(j1, d, VW):
-            vstore(s, row_1 + t, vload(s, row_1 + t) - vload(s, row_j + t) * vl)
-        piv = s[j1, j1]
-        if not piv > 0.0:
-            return -math.inf
-        r = math.sqrt(piv)
-        acc += math.log(r)
-        vr = vsplat(r)
-        for t in range(j1 + 1, d, VW):
-            vstore(s, row_1 + t, vload(s, row_1 + t) / vr)
-        for k in range(j1 + 1, d):
-            vl = vsplat(s[j, k])
-            vl1 = vsplat(s[j1, k])
-            row_k = k * width
-            for t in range(k, d, VW):
-                x = vload(s, row_k + t) - vload(s, row_j + t) * vl
-                vstore(s, row_k + t, x - vload(s, row_1 + t) * vl1)
-        j += 2
+        for t in range(j + 1, d):
+            s[j, t] = s[j, t] / r
+        for k in range(j + 1, d):
+            lk = s[j, k]
+            for t in range(k, d):
+                s[k, t] = s[k, t] - s[j, t] * lk
     return 2.0 * acc
 
 
 @njit(cache=True, error_model="numpy")
-def _own_logdet(p: FloatArray, u: int, s: FloatArray) -> float:  # pragma: no cover - compiled
-    """``log|P_u|`` of mixand u of the padded ``p`` (n, d, d + VW), through ``s``."""
-    d, width = s.shape
+def _own_logdet(p: FloatArray, u: int, s: FloatArray) -> float:
+    """``log|P_u|`` of mixand u of ``p`` (n, d, d), through the scratch ``s`` (d, d)."""
+    d = s.shape[0]
     for l in range(d):
-        src = (u * d + l) * width
-        for t in range(l, d, VW):
-            vstore(s, l * width + t, vload(p, src + t))
+        for t in range(l, d):
+            s[l, t] = p[u, l, t]
     return _chol_logdet(s)
 
 
@@ -127,11 +96,10 @@ def _pair_cost(
     j: int,
     s: FloatArray,
     diff: FloatArray,
-) -> float:  # pragma: no cover - compiled
-    """``B(i,j)`` of mixands i, j of (w (n,), m (n, d + VW), p (n, d, d + VW), zero padded)
-    with their log-determinants ``logdet`` (n,); ``s`` (d, d + VW) and ``diff`` (d + VW,)
-    are zero-padded scratch."""
-    d, width = s.shape
+) -> float:
+    """``B(i,j)`` of mixands i, j of (w (n,), m (n, d), p (n, d, d)) with their
+    log-determinants ``logdet`` (n,); ``s`` (d, d) and ``diff`` (d,) are scratch."""
+    d = s.shape[0]
     wi = w[i]
     wj = w[j]
     wt = wi + wj
@@ -141,19 +109,13 @@ def _pair_cost(
     else:  # two zero weights: a zero-weight copy of i (as merge_moments)
         a = 1.0
         c = 0.0
-    va = vsplat(a)
-    vc = vsplat(c)
-    vac = vsplat(a * c)
-    for t in range(0, d, VW):
-        vstore(diff, t, vload(m, i * width + t) - vload(m, j * width + t))
+    ac = a * c
+    for t in range(d):
+        diff[t] = m[i, t] - m[j, t]
     for l in range(d):
-        vdl = vsplat(diff[l])
-        src_i = (i * d + l) * width
-        src_j = (j * d + l) * width
-        row = l * width
-        for t in range(l, d, VW):
-            p_t = va * vload(p, src_i + t) + vc * vload(p, src_j + t)
-            vstore(s, row + t, p_t + vac * (vdl * vload(diff, t)))
+        dl = diff[l]
+        for t in range(l, d):
+            s[l, t] = (a * p[i, l, t] + c * p[j, l, t]) + ac * (dl * diff[t])
     ld = _chol_logdet(s)
     return float(0.5 * (wt * ld - (wi * logdet[i] + wj * logdet[j])))
 
@@ -161,9 +123,9 @@ def _pair_cost(
 @njit(cache=True, error_model="numpy")
 def _merge_into(
     w: FloatArray, m: FloatArray, p: FloatArray, i: int, j: int, t: FloatArray, diff: FloatArray
-) -> None:  # pragma: no cover - compiled
+) -> None:
     """Overwrite mixand i by the moment-preserving merge of i and j (merge_moments'
-    operations, on the padded arrays; the padding stays zero); ``t`` and ``diff`` scratch."""
+    operations); ``t`` (d, d) and ``diff`` (d,) scratch."""
     d = t.shape[0]
     wi = w[i]
     wj = w[j]
@@ -199,9 +161,9 @@ def _load(
     p: FloatArray,
     logdet: FloatArray,
     s: FloatArray,
-) -> None:  # pragma: no cover - compiled
-    """Copy one mixture (w_in (n,), m_in (n, d), p_in (n, d, d)) into the zero-padded work
-    arrays, covariances symmetrised, and the mixands' log-determinants into ``logdet``."""
+) -> None:
+    """Copy one mixture (w_in (n,), m_in (n, d), p_in (n, d, d)) into the work arrays,
+    covariances symmetrised, and the mixands' log-determinants into ``logdet``."""
     n, d = m_in.shape
     for u in range(n):
         w[u] = w_in[u]
@@ -223,22 +185,21 @@ def _reduce_batch(
     m_out: FloatArray,
     p_out: FloatArray,
     merges: IntArray,
-) -> None:  # pragma: no cover - compiled
+) -> None:
     """Reduce mixture b of (w_in (B, n), m_in (B, n, d), p_in (B, n, d, d)) to
     ``N = w_out.shape[1]`` mixands, for every b, into w_out (B, N), m_out (B, N, d),
     p_out (B, N, d, d); ``merges`` (B, n - N, 2) receives the merged pairs (i < j), in order.
     Scratch arrays are allocated once per call."""
     n_b, n, d = m_in.shape
     n_keep = w_out.shape[1]
-    width = d + VW
     w = np.empty(n)
-    m = np.zeros((n, width))
-    p = np.zeros((n, d, width))
+    m = np.empty((n, d))
+    p = np.empty((n, d, d))
     logdet = np.empty(n)
     cost = np.empty((n, n))
     active = np.empty(n, dtype=np.bool_)
-    s = np.zeros((d, width))
-    diff = np.zeros(width)
+    s = np.empty((d, d))
+    diff = np.empty(d)
     for b in range(n_b):
         _load(w_in[b], m_in[b], p_in[b], w, m, p, logdet, s)
         for u in range(n):
@@ -296,19 +257,16 @@ def _reduce_batch(
 
 
 @njit(cache=True, error_model="numpy")
-def _cost_matrix(
-    w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: FloatArray
-) -> None:  # pragma: no cover - compiled
+def _cost_matrix(w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: FloatArray) -> None:
     """All pair costs of one mixture (w (n,), m (n, d), p (n, d, d)) into ``out`` (n, n),
     symmetric with a zero diagonal."""
     n, d = m_in.shape
-    width = d + VW
     w = np.empty(n)
-    m = np.zeros((n, width))
-    p = np.zeros((n, d, width))
+    m = np.empty((n, d))
+    p = np.empty((n, d, d))
     logdet = np.empty(n)
-    s = np.zeros((d, width))
-    diff = np.zeros(width)
+    s = np.empty((d, d))
+    diff = np.empty(d)
     _load(w_in, m_in, p_in, w, m, p, logdet, s)
     for i in range(n):
         out[i, i] = 0.0

@@ -25,7 +25,7 @@ from ._kernel import laplace_logits_kernel
 @njit(cache=True, error_model="numpy")
 def _problem_list(
     arm_degenerate: np.ndarray, n_mix: IntArray, n_labels: int
-) -> tuple[np.ndarray, IntArray, IntArray, np.ndarray]:  # pragma: no cover - compiled
+) -> tuple[np.ndarray, IntArray, IntArray, np.ndarray]:
     """Per mixand row: degenerate (P,); per problem, in (arm, outcome, mixand) order:
     prior_index, labels, warm (B,) (see the module docstring)."""
     n_arms = n_mix.shape[0]
@@ -62,7 +62,7 @@ def _scatter(
     status: np.ndarray,
     n_prior: int,
     n_labels: int,
-) -> tuple[FloatArray, FloatArray, int]:  # pragma: no cover - compiled
+) -> tuple[FloatArray, FloatArray, int]:
     """The per-problem log evidences and KLs into (P, F) tables, and the largest status code
     (-1 when there is no problem)."""
     log_c = np.empty((n_prior, n_labels))
