@@ -65,7 +65,8 @@ def _export(rev: str, dest: Path) -> Path:
 
 
 def _problem(path: Path) -> None:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    """The benchmark problem, built by this checkout, saved as plain arrays."""
+    sys.path[:0] = [str(ROOT / "src"), str(ROOT / "benchmarks")]
     from decision import build_problem
 
     beliefs, xs, pref = build_problem(0)

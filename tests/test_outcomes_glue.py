@@ -21,7 +21,6 @@ from oacmab.update import LaplaceStatus, laplace_update
 from oacmab.update import laplace as lap
 from oacmab.update._kernel import LANES, laplace_logits_kernel
 from oacmab.update._moments import logit_moments_into
-from oacmab.update._outcomes import outcome_table
 
 
 def _beliefs(
@@ -76,7 +75,7 @@ def test_outcome_table_is_the_kernel_on_the_numpy_problem_list(
         False, LANES,
     )  # fmt: skip
     arm_deg = np.array([not np.any(x) for x in xs])
-    log_c, kl, status, worst = outcome_table(
+    log_c, kl, status, worst = lap.outcome_table(
         m0, s0, arm_deg, np.array(n_mix, dtype=np.int64), lap.NEWTON_TOL, lap.NEWTON_MAX_ITER,
         LANES,
     )  # fmt: skip

@@ -240,7 +240,7 @@ def _cost_tolerance(w: np.ndarray, m: np.ndarray, p: np.ndarray) -> float:
 @pytest.mark.parametrize("n", [2, 11, 20, 40])
 @pytest.mark.parametrize("near_singular", [False, True])
 def test_compiled_runnalls_equals_slow_reference(d: int, n: int, near_singular: bool) -> None:
-    from oacmab.reduction._compiled import runnalls_reduce_arrays
+    from oacmab.reduction.runnalls import runnalls_reduce_arrays
 
     rng = np.random.default_rng([d, n, int(near_singular)])
     mix = _hard_mixture(rng, n, d, near_singular)
@@ -297,7 +297,7 @@ def test_compiled_runnalls_equals_slow_reference(d: int, n: int, near_singular: 
 def test_exact_cost_ties_go_to_the_lexicographically_smallest_pair() -> None:
     # means 3, 0, 1, 2 (exact in binary), equal weights and covariances: the pairs (0, 3),
     # (1, 2), (2, 3) have equal costs in exact arithmetic, and in floating point too
-    from oacmab.reduction._compiled import runnalls_reduce_arrays
+    from oacmab.reduction.runnalls import runnalls_reduce_arrays
 
     means = np.array([[3.0, 0.0], [0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
     covs = np.broadcast_to(np.eye(2), (4, 2, 2))
@@ -319,7 +319,7 @@ def test_degenerate_log_determinants() -> None:
     # costs +inf; two mixands singular in one direction give a singular merge and a NaN cost
     # (-inf + inf), which is merged first (numpy.argmin's rule); an indefinite matrix of
     # positive determinant counts as singular (slogdet would give it a finite log|P|).
-    from oacmab.reduction._compiled import runnalls_cost_array, runnalls_reduce_arrays
+    from oacmab.reduction.runnalls import runnalls_cost_array, runnalls_reduce_arrays
 
     s = np.array([[1.0, 0.0], [0.0, 0.0]])
     w = np.array([0.5, 0.25, 0.25])
@@ -341,7 +341,7 @@ def test_degenerate_log_determinants() -> None:
 
 def test_batched_reduction_equals_one_at_a_time_bit_for_bit() -> None:
     from oacmab.reduction import runnalls_reduce_batch
-    from oacmab.reduction._compiled import runnalls_reduce_arrays
+    from oacmab.reduction.runnalls import runnalls_reduce_arrays
 
     rng = np.random.default_rng(21)
     limit = 10

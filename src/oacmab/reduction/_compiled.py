@@ -20,19 +20,12 @@ Floating point, stated once:
   symmetric whatever order a pair was evaluated in, and costs that are equal in exact
   arithmetic because two mixands are copies of each other are equal in floating point: the
   tie rule (lexicographically smallest pair) decides them, not rounding.
-* ``log|P|`` is ``2 sum_k log L_kk`` of a Cholesky factor, right-looking (after column k
-  is scaled, it is subtracted from the rows below it, whose entries are independent, so the
-  compiler may vectorise that loop); each entry is still updated in the order
-  ``k = 0, 1, ...`` of the textbook dot-product form. When a pivot is not > 0 (or NaN) the
-  factorisation stops and ``log|P| = -inf``.
-  ``numpy.linalg.slogdet``, used before, gave ``-inf`` for sign <= 0, i.e. for a singular
-  matrix and an indefinite one with an odd number of negative eigenvalues; Cholesky gives
-  ``-inf`` for those and also for an indefinite matrix with an even number (where slogdet
-  gave a finite, meaningless value): none of them is a covariance. Between SPD mixands this
-  only happens when a merged covariance is singular to working precision. The consequences
-  are those of the cost formula: a merged ``-inf`` makes the cost ``-inf`` (that pair is
-  merged first), a mixand's own ``-inf`` makes its costs ``+inf`` or NaN; NaN costs are chosen
-  first, as ``numpy.argmin`` chose them before.
+* ``log|P|`` is ``2 sum_k log L_kk`` of a right-looking Cholesky factor (each entry updated in
+  the order ``k = 0, 1, ...``); ``-inf`` when a pivot is not > 0 or NaN: a singular or
+  indefinite matrix, which between SPD mixands only happens when a merged covariance is singular
+  to working precision. Then a merged ``-inf`` makes the cost ``-inf`` (that pair is merged
+  first), a mixand's own ``-inf`` makes its costs ``+inf`` or NaN; NaN costs are chosen first
+  (``numpy.argmin``'s rule).
 * Covariances are symmetrised on entry (``0.5 (P + P^T)``, a no-op for the exactly symmetric
   covariances of a :class:`~oacmab.mixture.GaussianMixture` built by its constructor), so
   each merged ``P_ij`` is exactly symmetric and its costs read one triangle.
@@ -45,13 +38,11 @@ bit).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numba import njit
 
 from .._validate import FloatArray, IntArray
-from ._greedy import check_max_components
 
 
 @njit(cache=True, error_model="numpy")
@@ -177,7 +168,7 @@ def _load(
 
 
 @njit(cache=True, error_model="numpy")
-def _reduce_batch(
+def reduce_batch(
     w_in: FloatArray,
     m_in: FloatArray,
     p_in: FloatArray,
@@ -257,7 +248,7 @@ def _reduce_batch(
 
 
 @njit(cache=True, error_model="numpy")
-def _cost_matrix(w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: FloatArray) -> None:
+def cost_matrix(w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: FloatArray) -> None:
     """All pair costs of one mixture (w (n,), m (n, d), p (n, d, d)) into ``out`` (n, n),
     symmetric with a zero diagonal."""
     n, d = m_in.shape
@@ -274,58 +265,3 @@ def _cost_matrix(w_in: FloatArray, m_in: FloatArray, p_in: FloatArray, out: Floa
             c = _pair_cost(w, m, p, logdet, i, j, s, diff)
             out[i, j] = c
             out[j, i] = c
-
-
-def _stack(x: Any, ndim: int, name: str) -> FloatArray:
-    arr = np.ascontiguousarray(x, dtype=np.float64)
-    if arr.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
-    return arr
-
-
-def runnalls_reduce_arrays(
-    weights: Any, means: Any, covs: Any, max_components: int
-) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
-    """Runnalls' greedy reduction of B mixtures of n mixands each, to ``N = min(n,
-    max_components)`` mixands each, in one compiled call.
-
-    Args:
-        weights: ``(B, n)``, positive (zero-weight mixands must be pruned first: each
-            mixture's weights are renormalised, not checked).
-        means: ``(B, n, d)``; covs: ``(B, n, d, d)`` symmetric positive definite.
-        max_components: ``N >= 1``.
-
-    Returns:
-        ``(weights (B, N), means (B, N, d), covs (B, N, d, d), merges (B, n - N, 2))``:
-        the reduced mixtures and, per mixture, the merged pairs ``(i, j)``, ``i < j``, in
-        the order merged (indices into the input; the merge is stored at ``i``).
-    """
-    w = _stack(weights, 2, "weights")
-    m = _stack(means, 3, "means")
-    p = _stack(covs, 4, "covs")
-    n_b, n = w.shape
-    if m.shape[:2] != (n_b, n) or m.shape[2] < 1:
-        raise ValueError(f"means must have shape (B, n, d) = ({n_b}, {n}, d), got {m.shape}")
-    d = m.shape[2]
-    if p.shape != (n_b, n, d, d):
-        raise ValueError(f"covs must have shape (B, n, d, d) = {(n_b, n, d, d)}, got {p.shape}")
-    if n < 1:
-        raise ValueError("weights must hold at least one mixand per mixture, got n = 0")
-    n_keep = min(n, check_max_components(max_components))
-    w_out = np.empty((n_b, n_keep))
-    m_out = np.empty((n_b, n_keep, d))
-    p_out = np.empty((n_b, n_keep, d, d))
-    merges = np.empty((n_b, n - n_keep, 2), dtype=np.int64)
-    _reduce_batch(w, m, p, w_out, m_out, p_out, merges)
-    return w_out, m_out, p_out, merges
-
-
-def runnalls_cost_array(weights: FloatArray, means: FloatArray, covs: FloatArray) -> FloatArray:
-    """The (n, n) matrix of ``B(i,j)`` of one mixture (w (n,), m (n, d), p (n, d, d)), by
-    the compiled cost of the reduction."""
-    w = np.ascontiguousarray(weights, dtype=np.float64)
-    m = np.ascontiguousarray(means, dtype=np.float64)
-    p = np.ascontiguousarray(covs, dtype=np.float64)
-    out = np.empty((w.shape[0], w.shape[0]))
-    _cost_matrix(w, m, p, out)
-    return out

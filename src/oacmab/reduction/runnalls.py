@@ -8,12 +8,13 @@ one mixture at a time (:func:`runnalls_reduce`) or many in one call
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, IntArray
 from ..mixture import GaussianMixture, check_mixture
-from ._compiled import runnalls_cost_array, runnalls_reduce_arrays
+from ._compiled import cost_matrix, reduce_batch
 from ._greedy import check_max_components
 
 
@@ -70,4 +71,59 @@ def _reduce(mixtures: list[GaussianMixture], n_max: int) -> list[GaussianMixture
         )
         for q, b in enumerate(idx):
             out[b] = GaussianMixture.unchecked(w[q], m[q], p[q])
+    return out
+
+
+def _stack(x: Any, ndim: int, name: str) -> FloatArray:
+    arr = np.ascontiguousarray(x, dtype=np.float64)
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    return arr
+
+
+def runnalls_reduce_arrays(
+    weights: Any, means: Any, covs: Any, max_components: int
+) -> tuple[FloatArray, FloatArray, FloatArray, IntArray]:
+    """Runnalls' greedy reduction of B mixtures of n mixands each, to ``N = min(n,
+    max_components)`` mixands each, in one compiled call.
+
+    Args:
+        weights: ``(B, n)``, positive (zero-weight mixands must be pruned first: each
+            mixture's weights are renormalised, not checked).
+        means: ``(B, n, d)``; covs: ``(B, n, d, d)`` symmetric positive definite.
+        max_components: ``N >= 1``.
+
+    Returns:
+        ``(weights (B, N), means (B, N, d), covs (B, N, d, d), merges (B, n - N, 2))``:
+        the reduced mixtures and, per mixture, the merged pairs ``(i, j)``, ``i < j``, in
+        the order merged (indices into the input; the merge is stored at ``i``).
+    """
+    w = _stack(weights, 2, "weights")
+    m = _stack(means, 3, "means")
+    p = _stack(covs, 4, "covs")
+    n_b, n = w.shape
+    if m.shape[:2] != (n_b, n) or m.shape[2] < 1:
+        raise ValueError(f"means must have shape (B, n, d) = ({n_b}, {n}, d), got {m.shape}")
+    d = m.shape[2]
+    if p.shape != (n_b, n, d, d):
+        raise ValueError(f"covs must have shape (B, n, d, d) = {(n_b, n, d, d)}, got {p.shape}")
+    if n < 1:
+        raise ValueError("weights must hold at least one mixand per mixture, got n = 0")
+    n_keep = min(n, check_max_components(max_components))
+    w_out = np.empty((n_b, n_keep))
+    m_out = np.empty((n_b, n_keep, d))
+    p_out = np.empty((n_b, n_keep, d, d))
+    merges = np.empty((n_b, n - n_keep, 2), dtype=np.int64)
+    reduce_batch(w, m, p, w_out, m_out, p_out, merges)
+    return w_out, m_out, p_out, merges
+
+
+def runnalls_cost_array(weights: FloatArray, means: FloatArray, covs: FloatArray) -> FloatArray:
+    """The (n, n) matrix of ``B(i,j)`` of one mixture (w (n,), m (n, d), p (n, d, d)), by
+    the compiled cost of the reduction."""
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    m = np.ascontiguousarray(means, dtype=np.float64)
+    p = np.ascontiguousarray(covs, dtype=np.float64)
+    out = np.empty((w.shape[0], w.shape[0]))
+    cost_matrix(w, m, p, out)
     return out

@@ -216,13 +216,11 @@ def _prepare_priors(
     inv = np.empty((n, n, n_prior))
     _gram(li, inv, n_prior)
     p0 = np.empty((n_prior, n, n))
-    for q in range(n_prior):
-        logdet0[q] = -logdet0[q] if ok[q] and not degenerate[q] else 0.0
+    for q in range(n_prior):  # where degenerate, a = I gave p0 = I and logdet0 = 0
+        logdet0[q] = -logdet0[q] if ok[q] else 0.0
         for i in range(n):
             for j in range(n):
-                p0[q, i, j] = (
-                    inv[i, j, q] if ok[q] and not degenerate[q] else (1.0 if i == j else 0.0)
-                )
+                p0[q, i, j] = inv[i, j, q] if ok[q] else (1.0 if i == j else 0.0)
     e0 = np.empty((n, n_prior))
     tot0 = np.empty(n_prior)
     lse0 = np.empty(n_prior)
@@ -231,23 +229,10 @@ def _prepare_priors(
 
 
 # ---------------------------------------------------------------------- 2. Newton modes
-@njit(**_JIT)
-def _chain_heads(warm: np.ndarray) -> IntArray:
-    """Problems that start a chain: the first one and every one not warm-started."""
-    heads = np.empty(warm.shape[0], dtype=np.int64)
-    n_heads = 0
-    for b in range(warm.shape[0]):
-        if b == 0 or not warm[b]:
-            heads[n_heads] = b
-            n_heads += 1
-    return heads[:n_heads]
-
-
 @njit(**_INLINE)
 def _next_problem(
     b: int,
     warm: np.ndarray,
-    heads: IntArray,
     cursor: IntArray,
     m0: FloatArray,
     degenerate: np.ndarray,
@@ -257,17 +242,20 @@ def _next_problem(
     status: np.ndarray,
 ) -> int:
     """The next problem that needs Newton after problem ``b`` (-1 before the first): the next
-    one of b's chain, else the head of the next chain (``heads[cursor[0]]``); -1 when none is
-    left. Problems on the way that need no Newton (x = 0, or a prior that is not positive
-    definite) are settled."""
+    one of b's chain, else the next chain's first problem (one not warm-started, searched
+    from ``cursor[0]``); -1 when none is left. Problems on the way that need no Newton
+    (x = 0, or a prior that is not positive definite) are settled."""
+    n_prob = warm.shape[0]
     while True:
-        if 0 <= b < warm.shape[0] - 1 and warm[b + 1]:
+        if 0 <= b < n_prob - 1 and warm[b + 1]:
             b += 1
-        elif cursor[0] < heads.shape[0]:
-            b = heads[cursor[0]]
-            cursor[0] += 1
         else:
-            return -1
+            while 0 < cursor[0] < n_prob and warm[cursor[0]]:
+                cursor[0] += 1
+            if cursor[0] >= n_prob:
+                return -1
+            b = cursor[0]
+            cursor[0] += 1
         q = prior_index[b]
         if degenerate[q] or not prior_ok[q]:
             status[b] = _DEGENERATE if degenerate[q] else _PRIOR_NOT_PD
@@ -362,24 +350,51 @@ def _solve_modes(
     totn, lsen, gn, t = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
     take = np.empty(w, dtype=np.bool_)
 
-    heads = _chain_heads(warm)
     cursor = np.zeros(1, dtype=np.int64)
-    for l in range(w):
-        b = _next_problem(
-            -1, warm, heads, cursor, m0, degenerate, prior_ok, prior_index, z_out, status
-        )
-        if b < 0:
-            break
-        prob[l] = b
-    for l in range(w):
-        if prob[l] >= 0:
-            _load(l, prob, label, n_iter, rounds, prev, z, r, pr, e, tot, lse, g, quad, pl, m0, p0,
-                  e0, tot0, lse0, prior_index, labels, warm, z_out, status)  # fmt: skip
-    busy = 0
-    for l in range(w):
-        if prob[l] >= 0:
-            busy += 1
-    while busy > 0:
+    free = np.ones(w, dtype=np.bool_)  # lanes whose problem has ended
+    while True:
+        # a free lane takes the next problem of its chain (or of the next chain) and starts it
+        # from z = m0 + (z* - m0*), the previous problem's mode z* shifted to this prior, when
+        # warm[b] and that problem converged; the warm start is kept if it beats z = m0
+        for l in range(w):
+            if not free[l]:
+                continue
+            free[l] = False
+            b = _next_problem(prob[l], warm, cursor, m0, degenerate, prior_ok, prior_index,
+                              z_out, status)  # fmt: skip
+            prob[l] = b
+            if b < 0:
+                continue
+            q, f = prior_index[b], labels[b]
+            label[l], n_iter[l], rounds[l], prev[l] = f, 0, 0, 0.0
+            for i in range(n):
+                for j in range(i + 1):
+                    pl[i, j, l] = p0[q, i, j]
+            g_cold = lse0[q] - m0[q, f]
+            if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
+                qs = prior_index[b - 1]
+                for i in range(n):
+                    r[i, l] = z_out[b - 1, i] - m0[qs, i]
+                    z[i, l] = m0[q, i] + r[i, l]
+                quad[l] = 0.0
+                for i in range(n):
+                    s = 0.0
+                    for k in range(n):
+                        s += p0[q, i, k] * r[k, l]
+                    pr[i, l] = s
+                    quad[l] += r[i, l] * s
+                _softmax(z, e, tot, lse, l, l + 1)
+                g[l] = 0.5 * quad[l] - z[f, l] + lse[l]
+                if not (quad[l] > 0.0 and g_cold <= g[l]):
+                    continue
+            for i in range(n):
+                z[i, l], r[i, l], pr[i, l], e[i, l] = m0[q, i], 0.0, 0.0, e0[i, q]
+            tot[l], lse[l], g[l], quad[l] = tot0[q], lse0[q], g_cold, 0.0
+        busy = False
+        for l in range(w):
+            busy = busy or prob[l] >= 0
+        if not busy:
+            return
         # Newton direction: gradient S0^-1 r + p - e_f, Hessian S0^-1 + diag(p) - p p'
         for l in range(w):
             rtot[l] = 1.0 / tot[l]
@@ -500,86 +515,7 @@ def _solve_modes(
             at_mode[b, n + 1] = lse[l]
             at_mode[b, n + 2] = quad[l]
             iterations[b] = n_iter[l]
-            b = _next_problem(
-                b, warm, heads, cursor, m0, degenerate, prior_ok, prior_index, z_out, status
-            )
-            prob[l] = b
-            if b < 0:
-                busy -= 1
-            else:
-                _load(l, prob, label, n_iter, rounds, prev, z, r, pr, e, tot, lse, g, quad, pl,
-                      m0, p0, e0, tot0, lse0, prior_index, labels, warm, z_out, status)  # fmt: skip
-
-
-@njit(**_INLINE)
-def _load(
-    l: int,
-    prob: IntArray,
-    label: IntArray,
-    n_iter: IntArray,
-    rounds: IntArray,
-    prev: FloatArray,
-    z: FloatArray,
-    r: FloatArray,
-    pr: FloatArray,
-    e: FloatArray,
-    tot: FloatArray,
-    lse: FloatArray,
-    g: FloatArray,
-    quad: FloatArray,
-    pl: FloatArray,
-    m0: FloatArray,
-    p0: FloatArray,
-    e0: FloatArray,
-    tot0: FloatArray,
-    lse0: FloatArray,
-    prior_index: IntArray,
-    labels: IntArray,
-    warm: np.ndarray,
-    z_out: FloatArray,
-    status: np.ndarray,
-) -> None:
-    """Start problem ``prob[l]`` in lane ``l`` (the lane state of :func:`_solve_modes`): its
-    label, prior precision and start. The warm start ``z = m0 + (z* - m0*)``, from the mode
-    ``z*`` of the previous problem (prior ``m0*``; when ``warm[b]`` and that problem converged),
-    is kept only if it beats the cold start ``z = m0``."""
-    n = m0.shape[1]
-    b = prob[l]
-    q = prior_index[b]
-    f = labels[b]
-    label[l] = f
-    n_iter[l] = 0
-    rounds[l] = 0
-    prev[l] = 0.0
-    for i in range(n):
-        for j in range(i + 1):
-            pl[i, j, l] = p0[q, i, j]
-    g_cold = lse0[q] - m0[q, f]
-    if warm[b] and b > 0 and status[b - 1] <= _PRECISION_LIMITED:
-        qs = prior_index[b - 1]
-        for i in range(n):
-            r[i, l] = z_out[b - 1, i] - m0[qs, i]
-            z[i, l] = m0[q, i] + r[i, l]
-        quad[l] = 0.0
-        for i in range(n):
-            s = 0.0
-            for k in range(n):
-                s += p0[q, i, k] * r[k, l]
-            pr[i, l] = s
-            quad[l] += r[i, l] * s
-        _softmax(z, e, tot, lse, l, l + 1)
-        g[l] = 0.5 * quad[l] - z[f, l] + lse[l]
-        if not (quad[l] > 0.0 and g_cold <= g[l]):
-            return
-    for i in range(n):
-        z[i, l] = m0[q, i]
-        r[i, l] = 0.0
-        pr[i, l] = 0.0
-        e[i, l] = e0[i, q]
-    tot[l] = tot0[q]
-    lse[l] = lse0[q]
-    g[l] = g_cold
-    quad[l] = 0.0
+            free[l] = True
 
 
 # -------------------------------------------------------------------------- 3. summaries

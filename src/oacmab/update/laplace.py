@@ -28,7 +28,7 @@ from ..errors import ConvergenceWarning
 from ..mixture import symmetrize
 from ._kernel import LANES, laplace_logits_kernel
 from ._moments import logit_moments_into
-from ._outcomes import outcome_table
+from ._outcomes import problem_list, scatter_outcomes
 from .domain import check_domain
 from .result import LaplaceResult, LaplaceStatus
 
@@ -210,6 +210,42 @@ def solve_outcomes(
     if worst >= _MAX_ITER:  # the codes below MAX_ITER are all successes
         _raise_or_warn(status, stacklevel=3)
     return log_c, kl
+
+
+def outcome_table(
+    m0: FloatArray,
+    s0: FloatArray,
+    arm_degenerate: np.ndarray,
+    n_mix: IntArray,
+    tol: float,
+    max_iter: int,
+    n_lanes: int,
+) -> tuple[FloatArray, FloatArray, np.ndarray, int]:
+    """Laplace solves of every (mixand, outcome) of K arms.
+
+    Parameters
+    ----------
+    m0 : (P, F) logit prior means; s0 : (P, F, F) logit prior covariances (rows in arm order,
+    ``P = sum_k M_k``); arm_degenerate : (K,) bool, True where arm k's context is 0;
+    n_mix : (K,) int64, the mixand counts M_k (>= 1); tol, max_iter, n_lanes : as for
+    :func:`._kernel.laplace_logits_kernel`.
+
+    Returns
+    -------
+    log_c : (P, F), ``log_c[p, o]`` the log evidence of mixand row p for outcome o;
+    kl : (P, F), its KL between the logit posterior and prior; status : (B,) int8 codes of
+    :class:`~oacmab.update.result.LaplaceStatus`, problems in (arm, outcome, mixand) order;
+    worst : the largest status code (-1 when B = 0).
+    """
+    n_prior, n_labels = m0.shape
+    degenerate, prior_index, labels, warm = problem_list(arm_degenerate, n_mix, n_labels)
+    _, _, _, log_ev, kl_b, _, status = laplace_logits_kernel(
+        m0, s0, degenerate, prior_index, labels, warm, tol, max_iter, False, n_lanes
+    )
+    log_c, kl, worst = scatter_outcomes(
+        prior_index, labels, log_ev, kl_b, status, n_prior, n_labels
+    )
+    return log_c, kl, status, int(worst)
 
 
 def lift(
