@@ -57,10 +57,11 @@ import httpx
 import numpy as np
 
 import oacmab.service.pgcluster as pgcluster
+from oacmab.service.base import Applied
 from oacmab.service.engine import MissionState
 from oacmab.service.mission import parse_mission
 from oacmab.service.replay import replay
-from oacmab.service.store import Applied, Store
+from oacmab.service.store import Store
 
 K, C, F = 15, 3, 12
 

@@ -17,7 +17,8 @@ from oacmab.service.app import create_app
 from oacmab.service.db import head_revision, schema_revision
 from oacmab.service.mission import parse_mission
 from oacmab.service.models import Base
-from oacmab.service.store import Store, hash_token
+from oacmab.service.store import Store
+from oacmab.service.tokens import hash_token
 
 from .conftest import EXAMPLE, Mission, cli
 

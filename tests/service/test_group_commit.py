@@ -16,9 +16,10 @@ import httpx
 import numpy as np
 import pytest
 
+from oacmab.service.base import Answer, Applied, Conflict, MissionInfo, Principal
 from oacmab.service.engine import MissionState
 from oacmab.service.replay import replay
-from oacmab.service.store import Answer, Applied, Conflict, MissionInfo, Principal, Store
+from oacmab.service.store import Store
 
 from .conftest import LiveServer, Mission, cli
 

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 from sqlalchemy import select, update
 
+from oacmab.service.base import Applied, MissionInfo, Principal
 from oacmab.service.engine import MissionState
 from oacmab.service.mission import load_mission
 from oacmab.service.models import Mission, Snapshot
 from oacmab.service.replay import replay
-from oacmab.service.store import Applied, MissionInfo, Principal, Store
+from oacmab.service.store import Store
 
 from .conftest import EXAMPLE, cli
 from .test_group_commit import decision_fn, h, report_fn

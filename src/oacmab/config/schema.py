@@ -67,6 +67,7 @@ __all__ = [
     "config_hash",
     "load_config",
     "parse_config",
+    "registry_section",
 ]
 
 _T = TypeVar("_T")
@@ -103,7 +104,7 @@ def component_fields(
     return out
 
 
-def _registry_section(title: str, registry: Any, exclude: frozenset[str] = frozenset()) -> Any:
+def registry_section(title: str, registry: Any, exclude: frozenset[str] = frozenset()) -> Any:
     """A section with one sub-table per registered component: ``[policy.ucb] c = 0.8``."""
     fields: dict[str, Any] = {}
     for name, cls in registry.items():
@@ -122,9 +123,9 @@ def _registry_section(title: str, registry: Any, exclude: frozenset[str] = froze
     )
 
 
-PolicySection = _registry_section("policy", POLICIES)
-FusionSection = _registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
-ReducerSection = _registry_section("reducer", REDUCERS)
+PolicySection = registry_section("policy", POLICIES)
+FusionSection = registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
+ReducerSection = registry_section("reducer", REDUCERS)
 ReporterSection = create_model(
     "ReporterSection",
     __base__=_Section,

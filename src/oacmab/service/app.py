@@ -21,8 +21,9 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
+from .base import Applied, Conflict, EventRecord, MissionInfo, MissionStorage, Principal
 from .engine import MissionState, psi_summary, supports_negative
-from .store import SPANS, Applied, Conflict, MissionInfo, Principal, Store
+from .tracing import SPANS
 
 __all__ = ["MAX_BODY", "create_app"]
 
@@ -55,7 +56,7 @@ def _num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def _event_json(ev: Any) -> dict[str, Any]:
+def _event_json(ev: EventRecord) -> dict[str, Any]:
     out: dict[str, Any] = {
         "event_id": ev.seq,
         "kind": ev.kind,
@@ -73,7 +74,7 @@ def _event_json(ev: Any) -> dict[str, Any]:
     return out
 
 
-def create_app(store: Store) -> FastAPI:
+def create_app(store: MissionStorage) -> FastAPI:
     """The app serving ``store`` (API under ``/api``, the page at ``/``)."""
     app = FastAPI(
         title="oacmab mission service", docs_url="/api/docs", openapi_url="/api/openapi.json"
@@ -155,7 +156,7 @@ def create_app(store: Store) -> FastAPI:
         fn: Any,
         status: int,
     ) -> JSONResponse:
-        """Queue the write for the mission's writer (group commit, :mod:`.store`) and answer
+        """Queue the write for the mission's writer (group commit, :mod:`.writer`) and answer
         once its group is committed; the event loop is free meanwhile."""
         t_submit = time.perf_counter()
         try:

@@ -1,11 +1,12 @@
 """The mission's beliefs as a deterministic function of its event log.
 
-The only places that know how the library's :class:`~oacmab.Agent` is built and asked for a
-decision are :func:`build_agent` and :func:`decide`; everything else goes through
-:class:`MissionState`, which applies one event at a time and returns the digest of what
-changed. Replaying the same events in the same order through a fresh state gives the same
-beliefs bit for bit (the library is deterministic), hence the same digests: that is what
-``oacmab mission replay`` checks.
+The agent is built in one place, :meth:`MissionState.initial`: the mission's
+:class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.agent_spec`) makes it, as in a simulation,
+and the mission's reporters are declared to it; it is asked for a decision only by
+:func:`decide`. Everything else goes through :class:`MissionState`, which applies one event
+at a time and returns the digest of what changed. Replaying the same events in the same order
+through a fresh state gives the same beliefs bit for bit (the library is deterministic), hence
+the same digests: that is what ``oacmab mission replay`` checks.
 
 Decision randomness: step t draws from ``np.random.default_rng([seed, t])``, so a decision
 depends only on the mission seed, the step and the beliefs, and a replay reproduces it.
@@ -19,23 +20,20 @@ import inspect
 import io
 import json
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from scipy.special import softmax
 
-from ..agent import Agent, IsotropicPrior, Preference
+from ..agent import Agent
 from ..agent.agent import agent_checksum
-from ..fusion import FUSIONS, REPORTERS, FusionInfo
+from ..fusion import REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
-from ..policy import POLICIES, Policy
-from ..reduction import REDUCERS
-from .mission import MissionSpec
+from .mission import MissionSpec, parse_mission
 
 __all__ = [
     "SNAPSHOT_FORMAT",
     "MissionState",
-    "build_agent",
     "decide",
     "decision_rng",
     "psi_summary",
@@ -43,36 +41,6 @@ __all__ = [
 
 #: The format of a stored snapshot of the served state (:meth:`MissionState.to_snapshot`).
 SNAPSHOT_FORMAT = "oacmab-mission-state/1"
-
-
-def make_policy(spec: MissionSpec) -> Policy:
-    """The mission's policy component (its parameters validated by the library)."""
-    return cast(Policy, POLICIES.create(spec.policy.name, **spec.policy.params))
-
-
-def make_reporters(spec: MissionSpec, only: str | None = None) -> dict[str, Any]:
-    """The declared reporters (token users) as the library's reporter components."""
-    return {
-        user: REPORTERS.create(r.name, **r.params)
-        for user, r in spec.reporters.items()
-        if only is None or user == only
-    }
-
-
-def build_agent(spec: MissionSpec) -> Agent:
-    """The library agent of a mission, with every site at its prior."""
-    fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
-    return Agent(
-        np.asarray(spec.contexts, dtype=float),
-        spec.n_labels,
-        spec.preferred_index,
-        policy=make_policy(spec),
-        fusion=FUSIONS.create(spec.fusion.name, **fusion_params),
-        reducer=REDUCERS.create(spec.reduction.name, max_components=spec.reduction.max_components),
-        prior=IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
-        preference=Preference(epsilon=spec.preference_epsilon),
-        reporters=make_reporters(spec) or None,
-    )
 
 
 def supports_negative() -> bool:
@@ -160,10 +128,17 @@ class MissionState:
 
     @classmethod
     def initial(cls, spec: MissionSpec) -> MissionState:
+        """The state before the first event: every site at its prior."""
         k = spec.n_sites
+        assumed = spec.fusion.fp_rate  # a mission knows no true FP: the assumed one stands in
+        agent = spec.agent_spec().make_agent(
+            np.asarray(spec.contexts, dtype=float), spec.n_labels, spec.preferred_index, assumed
+        )
+        # each scientist with its own reporter model (an AgentSpec declares one for all)
+        agent.reporters = spec.declared_reporters()
         return cls(
             spec=spec,
-            agent=build_agent(spec),
+            agent=agent,
             visits=np.zeros(k, dtype=np.int64),
             reports=np.zeros(k, dtype=np.int64),
             scores=np.full(k, np.nan),
@@ -359,9 +334,7 @@ class MissionState:
 def warm_up() -> None:
     """Run every compiled kernel once (decision, reading, report) so that the first request
     does not wait for the JIT compiler."""
-    from .mission import MissionSpec
-
-    spec = MissionSpec.model_validate(
+    spec = parse_mission(
         {
             "name": "warm-up",
             "labels": ["a", "b", "c"],

@@ -33,7 +33,12 @@ Example (``examples/mission.toml``)::
                                        # one learned online ("learned", params a, b, quantile)
 
 Every field is validated once, here; a mistake raises :class:`~oacmab.errors.ConfigError`
-naming the field (``sites[2].x: ...``).
+naming the field (``sites[2].x: ...``). The component sections are not declared here: the
+parameters of ``[policy]``, ``[fusion]``, ``[reduction]`` and ``[reporters.*]`` are validated
+by the models the sweep config's schema builder derives from the registered components
+(:func:`oacmab.config.schema.registry_section`), so a default, bound or doc exists once, on the
+component. A validated mission is an :class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.
+agent_spec`) plus its sites and declared reporters.
 """
 
 from __future__ import annotations
@@ -41,8 +46,9 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import (
     BaseModel,
@@ -55,15 +61,19 @@ from pydantic import (
 )
 
 from ..agent import IsotropicPrior, Preference
-from ..config.schema import component_fields
+from ..component import ParamError
+from ..config.messages import FieldError, format_validation_error
+from ..config.schema import component_fields, registry_section
 from ..errors import ConfigError
-from ..fusion import FUSIONS, PSDA
+from ..fusion import FUSIONS, PSDA, REPORTERS, Reporter
 from ..policy import POLICIES
-from ..reduction import REDUCERS, Runnalls
+from ..reduction import REDUCERS
+from ..sim.specs import AgentSpec
 
 __all__ = ["MissionSpec", "load_mission", "parse_mission"]
 
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+_T = TypeVar("_T")
 
 
 class _Strict(BaseModel):
@@ -75,41 +85,151 @@ class Site(_Strict):
     x: list[float] = Field(min_length=1)
 
 
-# The sections' fields, defaults and bounds come from the components' own declarations
-# (oacmab.component.param), and the names from the registries: nothing is declared twice.
+def _field(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+# One parameter model per registered component, built by the sweep config's schema builder.
+# The FP rate PSDA assumes is the mission's own field ``fusion.fp_rate`` (the agent spec's
+# assumed_fp_rate), not a parameter of the rule.
+_ASSUMED_FP = frozenset({"fp_rate"})
+_POLICY_PARAMS = registry_section("policy", POLICIES)
+_FUSION_PARAMS = registry_section("fusion", FUSIONS, exclude=_ASSUMED_FP)
+_REDUCER_PARAMS = registry_section("reducer", REDUCERS)
+_REPORTER_PARAMS = registry_section("reporter", REPORTERS)
+
+
+def _params(models: Any, name: Any, params: Any, table: str | None) -> BaseModel | None:
+    """The parameters ``params`` of component ``name`` validated by its model in ``models``
+    (a section of :func:`registry_section`), or None for an unknown name (left to the
+    section's ``name`` field). An error is a :class:`FieldError` naming the sub-table
+    ``table`` (in the sweep config's words: ``c = -1.0: must be >= 0``), or, with ``table``
+    None (parameters beside ``name``), the parameter itself."""
+    field = models.model_fields.get(name) if isinstance(name, str) else None
+    if field is None:
+        return None
+    model = field.annotation
+    if table is not None and not isinstance(params, dict):
+        raise FieldError(table, params, "must be a table")
+    try:
+        return model.model_validate(params)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        if table is not None:
+            what = format_validation_error(exc, model).removeprefix("config error: ")
+            raise FieldError(table, params, what) from None
+        raise FieldError(_field(tuple(err["loc"])), err.get("input"), str(err["msg"])) from None
+
+
+class PolicySection(_Strict):
+    """``[policy]``: the policy's name and its own parameters (``[policy.params]``)."""
+
+    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _check_params(cls, data: Any) -> Any:
+        return _nested(cls, _POLICY_PARAMS, data)
+
+
+class ReporterSection(_Strict):
+    """``[reporters.<user>]``: the reporter model of one scientist (a token user) and its
+    parameters; ``given`` needs its ``fp_rate`` (a mission has no true FP to fall back on)."""
+
+    name: Literal[REPORTERS.names()] = "given"
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _check_params(cls, data: Any) -> Any:
+        data = _nested(cls, _REPORTER_PARAMS, data)
+        if isinstance(data, dict) and data.get("name", "given") == "given":
+            if data.get("params", {}).get("fp_rate") is None:
+                raise FieldError(
+                    "params", data["params"], "fp_rate = unset: a given reporter needs its FP"
+                )
+        return data
+
+    def make(self) -> Reporter:
+        """The reporter component."""
+        return REPORTERS.get(self.name)(**self.params)
+
+
+def _nested(cls: type[BaseModel], models: Any, data: Any) -> Any:
+    """A section with its component's parameters in ``params``: validated, kept as given
+    (the unset ones take the component's defaults when it is built)."""
+    if not isinstance(data, dict):
+        return data
+    data = {"name": cls.model_fields["name"].default, **data}
+    params = _params(models, data["name"], data.get("params", {}), "params")
+    if params is not None:
+        data["params"] = params.model_dump(exclude_unset=True)
+    return data
+
+
+def _flat(models: Any, fields: tuple[str, ...], default: str) -> Callable[[Any], Any]:
+    """The before-validator of a section whose component parameters sit beside ``name`` (and
+    the section's own ``fields``): they are validated and stored with their defaults."""
+
+    def check(data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = {"name": default, **data}
+        own = {k: v for k, v in data.items() if k in ("name", *fields)}
+        rest = {k: v for k, v in data.items() if k not in own}
+        params = _params(models, data["name"], rest, None)
+        return data if params is None else {**own, **params.model_dump()}
+
+    return check
+
+
+class _FlatSection(_Strict):
+    # the component's parameters are extra fields, each validated by _flat
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The component's parameters (every one, defaults filled in)."""
+        return dict(self.model_extra or {})
+
+
+class FusionSection(_FlatSection):
+    """``[fusion]``: the fusion rule of the scientists' reports, its parameters, and the FP
+    it assumes (``fp_rate``, PSDA's declaration)."""
+
+    name: Literal[FUSIONS.names()] = "psda"
+    fp_rate: float = component_fields(PSDA)["fp_rate"][1]
+
+    _check = model_validator(mode="before")(_flat(_FUSION_PARAMS, ("fp_rate",), "psda"))
+
+
+class ReductionSection(_FlatSection):
+    """``[reduction]``: the mixture reducer and its parameters."""
+
+    name: Literal[REDUCERS.names()] = REDUCERS.names()[0]
+
+    _check = model_validator(mode="before")(_flat(_REDUCER_PARAMS, (), REDUCERS.names()[0]))
+
+
 Prior = create_model(
     "Prior",
     __base__=_Strict,
     __doc__="``[prior]``: the isotropic prior of every site (IsotropicPrior).",
     **component_fields(IsotropicPrior),
 )
+_PREFERENCE = component_fields(Preference)["epsilon"]
 
 
-class PolicySection(_Strict):
-    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
-    params: dict[str, Any] = Field(default_factory=dict)
-
-
-FusionSection = create_model(
-    "FusionSection",
-    __base__=_Strict,
-    __doc__="``[fusion]``: the fusion rule of the scientists' reports and its assumed FP.",
-    name=(Literal[FUSIONS.names()], "psda"),
-    **component_fields(PSDA),
-)
-ReductionSection = create_model(
-    "ReductionSection",
-    __base__=_Strict,
-    __doc__="``[reduction]``: the mixture reducer.",
-    name=(Literal[REDUCERS.names()], REDUCERS.names()[0]),
-    **component_fields(Runnalls),
-)
-_PREFERENCE = dict(component_fields(Preference))["epsilon"]
-
-
-class ReporterSection(_Strict):
-    name: Literal["given", "learned"] = "given"
-    params: dict[str, Any] = Field(default_factory=dict)
+def _build(where: str, factory: Callable[..., _T], **params: Any) -> _T:
+    """A component; its own cross-parameter check's :class:`ParamError` names ``where``."""
+    try:
+        return factory(**params)
+    except ParamError as exc:
+        raise ParamError(where, exc.value, f"{exc.field} = {exc.value!r}: {exc.allowed}") from None
 
 
 class MissionSpec(_Strict):
@@ -133,6 +253,13 @@ class MissionSpec(_Strict):
     def _distinct_labels(cls, v: list[str]) -> list[str]:
         if len(set(v)) != len(v) or any(not s for s in v):
             raise ValueError("labels must be distinct, non-empty names")
+        return v
+
+    @field_validator("reporters")
+    @classmethod
+    def _reporter_names(cls, v: dict[str, ReporterSection]) -> dict[str, ReporterSection]:
+        if any(not 1 <= len(user) <= 64 for user in v):
+            raise ValueError("every reporter is a token user: a name of 1 to 64 characters")
         return v
 
     @model_validator(mode="after")
@@ -182,6 +309,24 @@ class MissionSpec(_Strict):
         """:math:`x_c + x_k` of every site, (K, C) as lists."""
         return [[a + b for a, b in zip(self.x_common, s.x, strict=True)] for s in self.sites]
 
+    def agent_spec(self) -> AgentSpec:
+        """The mission's agent as the simulator's :class:`~oacmab.sim.AgentSpec`: its
+        components, and ``fusion.fp_rate`` as the assumed FP (``assumed_fp_rate``). A
+        component's own cross-parameter check raises :class:`ParamError` naming its section."""
+        return AgentSpec(
+            _build("policy.params", POLICIES.get(self.policy.name), **self.policy.params),
+            _build("fusion", FUSIONS.get(self.fusion.name), **self.fusion.params),
+            _build("reduction", REDUCERS.get(self.reduction.name), **self.reduction.params),
+            _build("prior", IsotropicPrior, **self.prior.model_dump()),
+            _build("preference_epsilon", Preference, epsilon=self.preference_epsilon),
+            assumed_fp_rate=self.fusion.fp_rate,
+        )
+
+    def declared_reporters(self) -> dict[str, Reporter]:
+        """The scientists (token users) as the library's reporter components; empty: one
+        anonymous source with the assumed FP."""
+        return {user: r.make() for user, r in self.reporters.items()}
+
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True)
 
@@ -190,11 +335,17 @@ class MissionSpec(_Strict):
         return cls.model_validate_json(text)
 
 
-def _field(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "mission"
+def _message(exc: ValidationError) -> str:
+    """``field: what is wrong`` for the first error of ``exc`` (a component section's
+    :class:`FieldError` names the parameter inside the section)."""
+    err = exc.errors()[0]
+    msg = str(err["msg"]).removeprefix("Value error, ")
+    loc = _field(tuple(err["loc"]))
+    inner = (err.get("ctx") or {}).get("error")
+    if isinstance(inner, FieldError):
+        loc = f"{loc}.{inner.field}" if loc and inner.field else loc or inner.field
+        msg = inner.allowed
+    return f"{loc}: {msg}" if loc else msg  # a model check names its field itself
 
 
 def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
@@ -202,23 +353,13 @@ def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
     try:
         spec = MissionSpec.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        loc = tuple(err["loc"])
-        where = f"{_field(loc)}: " if loc else ""  # a model check names its field itself
-        raise ConfigError(f"{source}: {where}{msg}") from None
-    # the policy's own parameters are checked by the library's policy component
-    from .engine import make_policy, make_reporters
-
-    try:
-        make_policy(spec)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{source}: policy.params: {exc}") from None
-    for user in spec.reporters:
-        try:
-            make_reporters(spec, only=user)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{source}: reporters.{user}: {exc}") from None
+        raise ConfigError(f"{source}: {_message(exc)}") from None
+    try:  # the components' own cross-parameter checks
+        spec.agent_spec()
+        for user, reporter in spec.reporters.items():
+            _build(f"reporters.{user}.params", reporter.make)
+    except ParamError as exc:
+        raise ConfigError(f"{source}: {exc.field}: {exc.allowed}") from None
     return spec
 
 

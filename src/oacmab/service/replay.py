@@ -1,17 +1,59 @@
-"""Replay and export of a mission's event log."""
+"""Replay and export of a mission's event log.
+
+Two replays: the server's, which brings its cached state up to the committed log
+(:func:`committed_events`, :func:`apply_events`, every stored digest checked), and
+``oacmab mission replay`` (:func:`replay`), which recomputes a whole mission from its events
+with the library, without snapshots, and also checks every decision and gamma1.
+"""
 
 from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Connection, select
 
 from ..atomic import atomic_write
+from .base import DivergedError, MissionStorage
 from .engine import MissionState
-from .store import Store
+from .models import Event
 
-__all__ = ["ReplayResult", "export_events", "replay"]
+__all__ = ["ReplayResult", "apply_events", "committed_events", "export_events", "replay"]
+
+#: The columns of an event that replaying it needs.
+_REPLAYED = (
+    Event.seq,
+    Event.kind,
+    Event.site,
+    Event.label,
+    Event.negative,
+    Event.user,
+    Event.digest,
+)
+
+
+def committed_events(conn: Connection, mission_id: int, after: int, upto: int) -> Sequence[Any]:
+    """The committed events ``after < seq <= upto`` of the mission, in order: (seq, kind,
+    site, label, negative, user, digest)."""
+    return conn.execute(
+        select(*_REPLAYED)
+        .where(Event.mission_id == mission_id, Event.seq > after, Event.seq <= upto)
+        .order_by(Event.seq)
+    ).all()
+
+
+def apply_events(state: MissionState, rows: Sequence[Any], mission: str) -> None:
+    """Apply the events ``rows`` (of :func:`committed_events`) to ``state``; a
+    :class:`DivergedError` when one does not give its stored digest (``state`` is then
+    half-changed and must be dropped)."""
+    for seq, kind, site, label, negative, user, stored in rows:
+        _, digest = state.apply(kind, site, label, negative, user)
+        if digest != stored or state.n_events != seq:
+            raise DivergedError(f"event {seq} of mission {mission!r} does not replay")
 
 
 @dataclass(frozen=True)
@@ -24,7 +66,7 @@ class ReplayResult:
     message: str
 
 
-def replay(store: Store, name: str) -> ReplayResult:
+def replay(store: MissionStorage, name: str) -> ReplayResult:
     """Recompute the beliefs of mission ``name`` from its events with the library."""
     info = store.require_mission(name)
     state = MissionState.initial(info.spec)
@@ -56,7 +98,7 @@ def replay(store: Store, name: str) -> ReplayResult:
     )
 
 
-def export_events(store: Store, name: str, out: Path) -> Path:
+def export_events(store: MissionStorage, name: str, out: Path) -> Path:
     """Write the events of mission ``name`` to ``out/events.parquet`` (atomically)."""
     import pyarrow as pa
     import pyarrow.parquet as pq

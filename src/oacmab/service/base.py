@@ -1,0 +1,183 @@
+"""The storage interface of the mission service: what the app and the commands need.
+
+:class:`MissionStorage` is the interface (missions, tokens, writes, reads of the served state,
+events, counters); :class:`~oacmab.service.store.Store` is its backend on SQLAlchemy (SQLite or
+PostgreSQL through one URL). The values passed across it are defined here: who is asking
+(:class:`Principal`), which mission (:class:`MissionInfo`), what a write appends
+(:class:`Applied`), a stored event (:class:`EventRecord`), and the errors of a write.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any
+
+from ..errors import UserError
+from .engine import MissionState
+from .mission import MissionSpec
+
+__all__ = [
+    "ROLES",
+    "Answer",
+    "Applied",
+    "Conflict",
+    "DivergedError",
+    "EventRecord",
+    "MissionInfo",
+    "MissionStorage",
+    "Principal",
+    "Write",
+]
+
+#: The roles a token grants: the robot decides and observes, a scientist reports, a viewer
+#: reads.
+ROLES = ("robot", "scientist", "viewer")
+#: The answer of a write: (HTTP status, JSON body).
+Answer = tuple[int, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class Principal:
+    """The holder of a token: its mission, role and user name."""
+
+    token_id: int
+    mission_id: int
+    mission: str
+    role: str
+    user: str
+
+
+@dataclass(frozen=True)
+class MissionInfo:
+    """A stored mission: its database id, name and validated mission file."""
+
+    id: int
+    name: str
+    spec: MissionSpec
+
+
+@dataclass(frozen=True)
+class Applied:
+    """What a write function returns: the event to append and the answer to give."""
+
+    kind: str
+    site: int
+    label: int | None
+    body: dict[str, Any]
+    digest: str
+    step: int | None = None
+    scores: str | None = None
+    gamma1: float | None = None
+    negative: bool = False
+
+
+#: A write: applied to the served state (changing it), it says what to append and answer.
+Write = Callable[[MissionState], Applied]
+
+
+@dataclass(frozen=True)
+class EventRecord:
+    """One event of the log (``seq``: the mission's event number 1, 2, ...; ``scores``: the
+    decision's scores as JSON; ``gamma1``: PSDA's of a report; ``digest``: of the state the
+    event left)."""
+
+    seq: int
+    kind: str
+    site: int
+    label: int | None
+    negative: bool
+    user: str
+    time: float
+    step: int | None
+    scores: str | None
+    gamma1: float | None
+    digest: str
+
+
+class Conflict(Exception):
+    """The Idempotency-Key was used before with another request."""
+
+
+class DivergedError(RuntimeError):
+    """Replaying the stored events did not reproduce their stored digests."""
+
+
+class MissionStorage(abc.ABC):
+    """Missions, their tokens and append-only event logs, and the served state kept in step
+    with the log (thread-safe). A write is answered only once its event is committed."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Finish the queued writes and release the database."""
+
+    # ------------------------------------------------------------------ missions, tokens
+    @abc.abstractmethod
+    def create_mission(self, spec: MissionSpec) -> int:
+        """Store a new mission; its id. A :class:`UserError` if the name is taken."""
+
+    @abc.abstractmethod
+    def mission(self, name: str) -> MissionInfo | None:
+        """The mission called ``name``, or None."""
+
+    def require_mission(self, name: str) -> MissionInfo:
+        """The mission called ``name``; a :class:`UserError` if there is none."""
+        info = self.mission(name)
+        if info is None:
+            raise UserError(f"no mission {name!r} in this database")
+        return info
+
+    @abc.abstractmethod
+    def create_token(self, mission: str, role: str, user: str) -> str:
+        """A new token for ``user`` with ``role`` (one of :data:`ROLES`) on ``mission``;
+        only its hash is stored. A :class:`UserError` names a bad argument."""
+
+    @abc.abstractmethod
+    def authenticate(self, token: str) -> Principal | None:
+        """The holder of ``token``, or None for an unknown token."""
+
+    # ------------------------------------------------------------------ writes, reads
+    @abc.abstractmethod
+    def submit(
+        self,
+        info: MissionInfo,
+        principal: Principal,
+        key: str | None,
+        request_hash: str,
+        apply: Write,
+        status: int,
+    ) -> Future[Answer]:
+        """Queue one write; the future gives (status, body) once it is committed, exactly
+        once per Idempotency-Key ``key`` (the first answer again for the same
+        ``request_hash``), or raises (:class:`Conflict`, a library error, a database error)."""
+
+    def write(
+        self,
+        info: MissionInfo,
+        principal: Principal,
+        key: str | None,
+        request_hash: str,
+        apply: Write,
+        status: int,
+    ) -> Answer:
+        """:meth:`submit` and wait for the answer."""
+        return self.submit(info, principal, key, request_hash, apply, status).result()
+
+    @abc.abstractmethod
+    def read(self, info: MissionInfo, fn: Callable[[MissionState], Any]) -> Any:
+        """``fn(state)`` on the state after the last committed event (``fn`` must not
+        change it)."""
+
+    @abc.abstractmethod
+    def events(self, info: MissionInfo, after: int = 0, limit: int = 10_000) -> list[EventRecord]:
+        """The events after event ``after``, at most ``limit``, in order."""
+
+    @abc.abstractmethod
+    def counters(self, info: MissionInfo) -> tuple[int, int, str]:
+        """The committed (events, decisions, running digest) of the mission."""
+
+    @abc.abstractmethod
+    def count_events(self, info: MissionInfo, kind: str | None = None) -> int:
+        """The number of committed events (of ``kind`` if given)."""
