@@ -21,7 +21,15 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, StrictBool, StrictInt, ValidationError
 
-from .base import Applied, Conflict, EventRecord, MissionInfo, MissionStorage, Principal
+from .base import (
+    Applied,
+    Conflict,
+    EventRecord,
+    MissionInfo,
+    MissionStorage,
+    Principal,
+    Write,
+)
 from .engine import MissionState, psi_summary, supports_negative
 from .tracing import SPANS
 
@@ -74,36 +82,123 @@ def _event_json(ev: EventRecord) -> dict[str, Any]:
     return out
 
 
-def create_app(store: MissionStorage) -> FastAPI:
-    """The app serving ``store`` (API under ``/api``, the page at ``/``)."""
-    app = FastAPI(
-        title="oacmab mission service", docs_url="/api/docs", openapi_url="/api/openapi.json"
-    )
-    app.state.store = store
-    static = files("oacmab.service") / "static"
-    app.mount("/static", StaticFiles(directory=str(static)), name="static")
-    page = (files("oacmab.service") / "templates" / "index.html").read_text(encoding="utf-8")
-    psi_cache: dict[int, tuple[int, tuple[Any, Any, Any]]] = {}
+async def _body_of(request: Request, model: type[BaseModel]) -> tuple[Any, str]:
+    """The request body validated by ``model`` and the SHA-256 of its canonical JSON."""
+    length = request.headers.get("content-length")
+    if length is not None and length.isdigit() and int(length) > MAX_BODY:
+        raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
+    raw = await request.body()
+    if len(raw) > MAX_BODY:
+        raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
+    try:
+        data = json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        raise ApiError(422, "body must be a JSON object", "body") from None
+    if not isinstance(data, dict):
+        raise ApiError(422, "body must be a JSON object", "body")
+    try:
+        obj = model.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"]) or "body"
+        raise ApiError(422, f"{loc}: {err['msg']}", loc) from None
+    canon = json.dumps(obj.model_dump(), sort_keys=True)
+    return obj, hashlib.sha256(canon.encode()).hexdigest()
 
-    @app.exception_handler(ApiError)
-    async def _api_error(_req: Request, exc: ApiError) -> JSONResponse:
-        body: dict[str, Any] = {"detail": exc.detail}
-        if exc.field is not None:
-            body["field"] = exc.field
-        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
-        return JSONResponse(body, status_code=exc.status, headers=headers)
+
+def _key_of(request: Request) -> str | None:
+    key = request.headers.get("idempotency-key")
+    if key is not None and not 1 <= len(key) <= 200:
+        raise ApiError(422, "Idempotency-Key must have 1 to 200 characters", "Idempotency-Key")
+    return key
+
+
+def _check_site_label(info: MissionInfo, site: int, label: int) -> None:
+    k, f = info.spec.n_sites, info.spec.n_labels
+    if not 0 <= site < k:
+        raise ApiError(422, f"site must be in 0..{k - 1}, got {site}", "site")
+    if not 0 <= label < f:
+        raise ApiError(422, f"label must be in 0..{f - 1}, got {label}", "label")
+
+
+def _decision(state: MissionState) -> Applied:
+    """The write of a decision."""
+    step, site, scores, digest = state.decide()
+    vals = [_num(x) for x in scores]
+    return Applied(
+        "decision",
+        site,
+        None,
+        {"step": step, "site": site, "scores": vals},
+        digest,
+        step=step,
+        scores=json.dumps(vals),
+    )
+
+
+def _observation(obs: ObservationIn) -> Write:
+    """The write of the robot's reading ``obs``."""
+
+    def apply(state: MissionState) -> Applied:
+        digest = state.observe(obs.site, obs.label)
+        return Applied("observation", obs.site, obs.label, {}, digest)
+
+    return apply
+
+
+def _report(rep: ReportIn, user: str) -> Write:
+    """The write of scientist ``user``'s report ``rep``."""
+
+    def apply(state: MissionState) -> Applied:
+        gamma1, digest = state.report(rep.site, rep.label, rep.negative, user)
+        return Applied(
+            "report",
+            rep.site,
+            rep.label,
+            {"gamma1": gamma1},
+            digest,
+            gamma1=gamma1,
+            negative=rep.negative,
+        )
+
+    return apply
+
+
+def _site_view(state: MissionState) -> tuple[Any, ...]:
+    """What ``GET .../sites`` needs of the state (copies: read under the lock)."""
+    a = state.agent
+    return (
+        a.beliefs,
+        a.contexts,
+        a.preferred_label,
+        state.n_events,
+        state.visits.copy(),
+        state.reports.copy(),
+        state.scores.copy(),
+        state.last_site,
+    )
+
+
+class _Service:
+    """What the routes share: the storage, authentication and the psi summaries cached per
+    mission (the same state version gives the same numbers)."""
+
+    def __init__(self, store: MissionStorage) -> None:
+        self.store = store
+        self.psi_cache: dict[int, tuple[int, tuple[Any, Any, Any]]] = {}
 
     def principal(
-        request: Request, name: str, roles: tuple[str, ...]
+        self, request: Request, name: str, roles: tuple[str, ...]
     ) -> tuple[MissionInfo, Principal]:
+        """The mission ``name`` and the token's holder, who must have one of ``roles``."""
         auth = request.headers.get("authorization", "")
         scheme, _, token = auth.partition(" ")
         if scheme.lower() != "bearer" or not token.strip():
             raise ApiError(401, "missing bearer token", "Authorization")
-        p = store.authenticate(token.strip())
+        p = self.store.authenticate(token.strip())
         if p is None:
             raise ApiError(401, "invalid token", "Authorization")
-        info = store.mission(name)
+        info = self.store.mission(name)
         if info is None:
             raise ApiError(404, f"no mission {name!r}", "name")
         if p.mission_id != info.id:
@@ -112,55 +207,21 @@ def create_app(store: MissionStorage) -> FastAPI:
             raise ApiError(403, f"role {p.role!r} may not do this", "Authorization")
         return info, p
 
-    async def body_of(request: Request, model: type[BaseModel]) -> tuple[Any, str]:
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > MAX_BODY:
-            raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
-        raw = await request.body()
-        if len(raw) > MAX_BODY:
-            raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
-        try:
-            data = json.loads(raw)
-        except (ValueError, UnicodeDecodeError):
-            raise ApiError(422, "body must be a JSON object", "body") from None
-        if not isinstance(data, dict):
-            raise ApiError(422, "body must be a JSON object", "body")
-        try:
-            obj = model.model_validate(data)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            loc = ".".join(str(x) for x in err["loc"]) or "body"
-            raise ApiError(422, f"{loc}: {err['msg']}", loc) from None
-        canon = json.dumps(obj.model_dump(), sort_keys=True)
-        return obj, hashlib.sha256(canon.encode()).hexdigest()
-
-    def key_of(request: Request) -> str | None:
-        key = request.headers.get("idempotency-key")
-        if key is not None and not 1 <= len(key) <= 200:
-            raise ApiError(422, "Idempotency-Key must have 1 to 200 characters", "Idempotency-Key")
-        return key
-
-    def check_site_label(info: MissionInfo, site: int, label: int) -> None:
-        k, f = info.spec.n_sites, info.spec.n_labels
-        if not 0 <= site < k:
-            raise ApiError(422, f"site must be in 0..{k - 1}, got {site}", "site")
-        if not 0 <= label < f:
-            raise ApiError(422, f"label must be in 0..{f - 1}, got {label}", "label")
-
     async def write(
+        self,
         request: Request,
         info: MissionInfo,
         p: Principal,
         key: str | None,
         h: str,
-        fn: Any,
+        fn: Write,
         status: int,
     ) -> JSONResponse:
         """Queue the write for the mission's writer (group commit, :mod:`.writer`) and answer
         once its group is committed; the event loop is free meanwhile."""
         t_submit = time.perf_counter()
         try:
-            code, body = await asyncio.wrap_future(store.submit(info, p, key, h, fn, status))
+            code, body = await asyncio.wrap_future(self.store.submit(info, p, key, h, fn, status))
         except Conflict:
             raise ApiError(
                 409, "Idempotency-Key already used with another request", "Idempotency-Key"
@@ -179,29 +240,14 @@ def create_app(store: MissionStorage) -> FastAPI:
             )
         return response
 
-    # ------------------------------------------------------------------------ routes
-    @app.get("/api/health")
-    async def health() -> dict[str, str]:
-        return {"status": "ok"}
-
-    @app.get("/api/whoami")
-    async def whoami(request: Request) -> dict[str, str]:
-        auth = request.headers.get("authorization", "")
-        scheme, _, token = auth.partition(" ")
-        p = store.authenticate(token.strip()) if scheme.lower() == "bearer" else None
-        if p is None:
-            raise ApiError(401, "missing or invalid bearer token", "Authorization")
-        return {"mission": p.mission, "role": p.role, "user": p.user}
-
-    @app.get("/api/missions/{name}")
-    async def mission(name: str, request: Request) -> dict[str, Any]:
-        info, _ = principal(request, name, _READ)
-        n_events, n_decisions, _chain = await run_in_threadpool(store.counters, info)
+    async def mission(self, info: MissionInfo) -> dict[str, Any]:
+        """``GET /api/missions/{name}``: the mission file's public part and its counters."""
+        n_events, n_decisions, _chain = await run_in_threadpool(self.store.counters, info)
         spec = info.spec
         reporters: dict[str, float] = {}
         if spec.reporters:  # the FP that PSDA assumes for each reporter's next report
             reporters = await run_in_threadpool(
-                store.read, info, lambda st: dict(st.agent.reporter_fp_rates())
+                self.store.read, info, lambda st: dict(st.agent.reporter_fp_rates())
             )
         return {
             "name": spec.name,
@@ -218,101 +264,17 @@ def create_app(store: MissionStorage) -> FastAPI:
             "reporters": reporters,
         }
 
-    @app.post("/api/missions/{name}/decisions", status_code=200)
-    async def decisions(name: str, request: Request) -> JSONResponse:
-        request.state.t0 = time.perf_counter()
-        info, p = principal(request, name, ("robot",))
-        key = key_of(request)
-        raw = await request.body()
-        if len(raw) > MAX_BODY:
-            raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
-        if raw.strip() not in (b"", b"{}"):
-            raise ApiError(422, "a decision takes no body (or {})", "body")
-
-        def fn(state: MissionState) -> Applied:
-            step, site, scores, digest = state.decide()
-            vals = [_num(x) for x in scores]
-            return Applied(
-                "decision",
-                site,
-                None,
-                {"step": step, "site": site, "scores": vals},
-                digest,
-                step=step,
-                scores=json.dumps(vals),
-            )
-
-        return await write(request, info, p, key, hashlib.sha256(b"decision").hexdigest(), fn, 200)
-
-    @app.post("/api/missions/{name}/observations", status_code=201)
-    async def observations(name: str, request: Request) -> JSONResponse:
-        request.state.t0 = time.perf_counter()
-        info, p = principal(request, name, ("robot",))
-        key = key_of(request)
-        obs, h = await body_of(request, ObservationIn)
-        check_site_label(info, obs.site, obs.label)
-
-        def fn(state: MissionState) -> Applied:
-            digest = state.observe(obs.site, obs.label)
-            return Applied("observation", obs.site, obs.label, {}, digest)
-
-        return await write(request, info, p, key, h, fn, 201)
-
-    @app.post("/api/missions/{name}/reports", status_code=201)
-    async def reports(name: str, request: Request) -> JSONResponse:
-        request.state.t0 = time.perf_counter()
-        info, p = principal(request, name, ("scientist",))
-        key = key_of(request)
-        rep, h = await body_of(request, ReportIn)
-        check_site_label(info, rep.site, rep.label)
-        if rep.negative and not supports_negative():
-            raise ApiError(
-                422,
-                "negative reports are not supported yet: the library cannot fuse them "
-                "(send negative: false)",
-                "negative",
-            )
-
-        def fn(state: MissionState) -> Applied:
-            gamma1, digest = state.report(rep.site, rep.label, rep.negative, p.user)
-            return Applied(
-                "report",
-                rep.site,
-                rep.label,
-                {"gamma1": gamma1},
-                digest,
-                gamma1=gamma1,
-                negative=rep.negative,
-            )
-
-        return await write(request, info, p, key, h, fn, 201)
-
-    @app.get("/api/missions/{name}/sites")
-    async def sites(name: str, request: Request) -> list[dict[str, Any]]:
-        info, _ = principal(request, name, _READ)
-
-        def snap(state: MissionState) -> Any:
-            a = state.agent
-            return (
-                a.beliefs,
-                a.contexts,
-                a.preferred_label,
-                state.n_events,
-                state.visits.copy(),
-                state.reports.copy(),
-                state.scores.copy(),
-                state.last_site,
-            )
-
+    async def sites(self, info: MissionInfo) -> list[dict[str, Any]]:
+        """``GET /api/missions/{name}/sites``: every site's tallies, score and psi summary."""
         beliefs, ctx, fp, version, visits, reps, scores, last = await run_in_threadpool(
-            store.read, info, snap
+            self.store.read, info, _site_view
         )
-        cached = psi_cache.get(info.id)
+        cached = self.psi_cache.get(info.id)
         if cached is None or cached[0] != version:  # the same state gives the same numbers
             summary = await run_in_threadpool(
                 psi_summary, beliefs, ctx, fp, info.spec.seed, version
             )
-            cached = psi_cache[info.id] = (version, summary)
+            cached = self.psi_cache[info.id] = (version, summary)
         mean, low, high = cached[1]
         return [
             {
@@ -329,9 +291,61 @@ def create_app(store: MissionStorage) -> FastAPI:
             for k, s in enumerate(info.spec.sites)
         ]
 
+
+def create_app(store: MissionStorage) -> FastAPI:
+    """The app serving ``store`` (API under ``/api``, the page at ``/``)."""
+    app = FastAPI(
+        title="oacmab mission service", docs_url="/api/docs", openapi_url="/api/openapi.json"
+    )
+    app.state.store = store
+    static = files("oacmab.service") / "static"
+    app.mount("/static", StaticFiles(directory=str(static)), name="static")
+
+    @app.exception_handler(ApiError)
+    async def _api_error(_req: Request, exc: ApiError) -> JSONResponse:
+        body: dict[str, Any] = {"detail": exc.detail}
+        if exc.field is not None:
+            body["field"] = exc.field
+        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
+        return JSONResponse(body, status_code=exc.status, headers=headers)
+
+    service = _Service(store)
+    _read_routes(app, service)
+    _write_routes(app, service)
+    return app
+
+
+def _read_routes(app: FastAPI, service: _Service) -> None:
+    """The page, the health check and the GET routes of the API."""
+    page = (files("oacmab.service") / "templates" / "index.html").read_text(encoding="utf-8")
+    store = service.store
+
+    @app.get("/api/health")
+    async def health() -> dict[str, str]:
+        return {"status": "ok"}
+
+    @app.get("/api/whoami")
+    async def whoami(request: Request) -> dict[str, str]:
+        auth = request.headers.get("authorization", "")
+        scheme, _, token = auth.partition(" ")
+        p = store.authenticate(token.strip()) if scheme.lower() == "bearer" else None
+        if p is None:
+            raise ApiError(401, "missing or invalid bearer token", "Authorization")
+        return {"mission": p.mission, "role": p.role, "user": p.user}
+
+    @app.get("/api/missions/{name}")
+    async def mission(name: str, request: Request) -> dict[str, Any]:
+        info, _ = service.principal(request, name, _READ)
+        return await service.mission(info)
+
+    @app.get("/api/missions/{name}/sites")
+    async def sites(name: str, request: Request) -> list[dict[str, Any]]:
+        info, _ = service.principal(request, name, _READ)
+        return await service.sites(info)
+
     @app.get("/api/missions/{name}/events")
     async def events(name: str, request: Request, after: str = "0") -> list[dict[str, Any]]:
-        info, _ = principal(request, name, _READ)
+        info, _ = service.principal(request, name, _READ)
         if not after.isdigit():
             raise ApiError(422, "after must be a non-negative integer", "after")
         rows = await run_in_threadpool(store.events, info, int(after))
@@ -341,4 +355,44 @@ def create_app(store: MissionStorage) -> FastAPI:
     async def index() -> Response:
         return HTMLResponse(page)
 
-    return app
+
+def _write_routes(app: FastAPI, service: _Service) -> None:
+    """The POST routes of the API: decisions, observations, reports."""
+
+    @app.post("/api/missions/{name}/decisions", status_code=200)
+    async def decisions(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
+        info, p = service.principal(request, name, ("robot",))
+        key = _key_of(request)
+        raw = await request.body()
+        if len(raw) > MAX_BODY:
+            raise ApiError(413, f"request body larger than {MAX_BODY} bytes", "body")
+        if raw.strip() not in (b"", b"{}"):
+            raise ApiError(422, "a decision takes no body (or {})", "body")
+        h = hashlib.sha256(b"decision").hexdigest()
+        return await service.write(request, info, p, key, h, _decision, 200)
+
+    @app.post("/api/missions/{name}/observations", status_code=201)
+    async def observations(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
+        info, p = service.principal(request, name, ("robot",))
+        key = _key_of(request)
+        obs, h = await _body_of(request, ObservationIn)
+        _check_site_label(info, obs.site, obs.label)
+        return await service.write(request, info, p, key, h, _observation(obs), 201)
+
+    @app.post("/api/missions/{name}/reports", status_code=201)
+    async def reports(name: str, request: Request) -> JSONResponse:
+        request.state.t0 = time.perf_counter()
+        info, p = service.principal(request, name, ("scientist",))
+        key = _key_of(request)
+        rep, h = await _body_of(request, ReportIn)
+        _check_site_label(info, rep.site, rep.label)
+        if rep.negative and not supports_negative():
+            raise ApiError(
+                422,
+                "negative reports are not supported yet: the library cannot fuse them "
+                "(send negative: false)",
+                "negative",
+            )
+        return await service.write(request, info, p, key, h, _report(rep, p.user), 201)

@@ -112,6 +112,49 @@ def psi_summary(
     return mean, low, high
 
 
+def _snapshot_entries(data: bytes, checksum: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays of a snapshot and its meta table, once its checksum and format are right
+    (a ``ValueError`` saying why otherwise)."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        entries = {name: np.array(npz[name]) for name in npz.files}
+    if "checksum" not in entries or "meta" not in entries:
+        raise ValueError("no checksum or meta entry")
+    if str(entries["checksum"]) != checksum or agent_checksum(entries) != checksum:
+        raise ValueError("checksum mismatch: the snapshot was changed or damaged")
+    meta = json.loads(str(entries["meta"]))
+    if meta.get("format") != SNAPSHOT_FORMAT:
+        raise ValueError(f"format {meta.get('format')!r}, expected {SNAPSHOT_FORMAT!r}")
+    return entries, meta
+
+
+def _entry(
+    entries: dict[str, np.ndarray], name: str, shape: tuple[int, ...], dtype: Any
+) -> np.ndarray:
+    """A C-contiguous copy of the snapshot array ``name``, which must have ``shape`` and
+    ``dtype``."""
+    arr = entries[name]
+    if arr.shape != shape or arr.dtype != np.dtype(dtype):
+        raise ValueError(f"{name}: {arr.dtype} {arr.shape}, expected {dtype} {shape}")
+    return np.array(arr, order="C")
+
+
+def _snapshot_beliefs(
+    entries: dict[str, np.ndarray], n_sites: int, dim: int
+) -> tuple[GaussianMixture, ...]:
+    """The ``n_sites`` beliefs of a snapshot (mixtures of dimension ``dim``), validated and
+    bit for bit as stored."""
+    beliefs = []
+    for k in range(n_sites):
+        w = entries[f"weights_{k}"]
+        m, c = entries[f"means_{k}"], entries[f"covs_{k}"]
+        if m.ndim != 2 or m.shape[1] != dim:
+            raise ValueError(f"means_{k}: shape {m.shape}, expected (M, {dim})")
+        GaussianMixture(w, m, c)  # validates (shapes, weights, SPD) ...
+        w, m, c = (np.array(x, dtype=np.float64, order="C") for x in (w, m, c))
+        beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+    return tuple(beliefs)
+
+
 @dataclass
 class MissionState:
     """The served state of one mission: the agent after ``n_events`` events, and tallies."""
@@ -204,45 +247,20 @@ class MissionState:
         must be the initial state of the same mission. Raises ``ValueError`` saying why on
         any problem (then this state must not be used: it may be half-changed)."""
         spec, a = self.spec, self.agent
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            entries = {name: np.array(npz[name]) for name in npz.files}
-        if "checksum" not in entries or "meta" not in entries:
-            raise ValueError("no checksum or meta entry")
-        if str(entries["checksum"]) != checksum or agent_checksum(entries) != checksum:
-            raise ValueError("checksum mismatch: the snapshot was changed or damaged")
-        meta = json.loads(str(entries["meta"]))
-        if meta.get("format") != SNAPSHOT_FORMAT:
-            raise ValueError(f"format {meta.get('format')!r}, expected {SNAPSHOT_FORMAT!r}")
+        entries, meta = _snapshot_entries(data, checksum)
         if meta["spec"] != spec_digest(spec):
             raise ValueError("written for another mission file")
         if meta["preferred_label"] != a.preferred_label:
             raise ValueError("another preferred label")
         n_sites, n_labels = spec.n_sites, spec.n_labels
-
-        def array(name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
-            arr = entries[name]
-            if arr.shape != shape or arr.dtype != np.dtype(dtype):
-                raise ValueError(f"{name}: {arr.dtype} {arr.shape}, expected {dtype} {shape}")
-            return np.array(arr, order="C")
-
-        a.counts = array("counts", (n_sites,), np.float64)
-        a.successes = array("successes", (n_sites,), np.float64)
-        a.label_counts = array("label_counts", (n_sites, n_labels), np.float64)
-        a.label_trials = array("label_trials", (n_sites, n_labels), np.float64)
-        self.visits = array("visits", (n_sites,), np.int64)
-        self.reports = array("reports", (n_sites,), np.int64)
-        self.scores = array("scores", (n_sites,), np.float64)
-        dim = a.beliefs[0].dim
-        beliefs = []
-        for k in range(n_sites):
-            w = entries[f"weights_{k}"]
-            m, c = entries[f"means_{k}"], entries[f"covs_{k}"]
-            if m.ndim != 2 or m.shape[1] != dim:
-                raise ValueError(f"means_{k}: shape {m.shape}, expected (M, {dim})")
-            GaussianMixture(w, m, c)  # validates (shapes, weights, SPD) ...
-            w, m, c = (np.array(x, dtype=np.float64, order="C") for x in (w, m, c))
-            beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
-        a.beliefs = tuple(beliefs)
+        a.counts = _entry(entries, "counts", (n_sites,), np.float64)
+        a.successes = _entry(entries, "successes", (n_sites,), np.float64)
+        a.label_counts = _entry(entries, "label_counts", (n_sites, n_labels), np.float64)
+        a.label_trials = _entry(entries, "label_trials", (n_sites, n_labels), np.float64)
+        self.visits = _entry(entries, "visits", (n_sites,), np.int64)
+        self.reports = _entry(entries, "reports", (n_sites,), np.int64)
+        self.scores = _entry(entries, "scores", (n_sites,), np.float64)
+        a.beliefs = _snapshot_beliefs(entries, n_sites, a.beliefs[0].dim)
         if set(meta["reporters"]) != set(a.reporters):
             raise ValueError("other reporters than the mission declares")
         a.reporters = {n: REPORTERS.from_dict(meta["reporters"][n]) for n in a.reporters}
