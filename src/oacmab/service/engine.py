@@ -1,12 +1,12 @@
 """The mission's beliefs as a deterministic function of its event log.
 
-The agent is built in one place, :meth:`MissionState.initial`: the mission's
-:class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.agent_spec`) makes it, as in a simulation,
-and the mission's reporters are declared to it; it is asked for a decision only by
-:func:`decide`. Everything else goes through :class:`MissionState`, which applies one event
-at a time and returns the digest of what changed. Replaying the same events in the same order
-through a fresh state gives the same beliefs bit for bit (the library is deterministic), hence
-the same digests: that is what ``oacmab mission replay`` checks.
+The agent is built in one place, :meth:`MissionSpec.make_agent`: the mission's
+:class:`~oacmab.sim.AgentSpec` makes it, as in a simulation, and the mission's reporters are
+declared to it; it is asked for a decision only by :func:`decide`. Everything else goes
+through :class:`MissionState`, which applies one event at a time and returns the digest of
+what changed. Replaying the same events in the same order through a fresh state gives the
+same beliefs bit for bit (the library is deterministic), hence the same digests: that is what
+``oacmab mission replay`` checks.
 
 Decision randomness: step t draws from ``np.random.default_rng([seed, t])``, so a decision
 depends only on the mission seed, the step and the beliefs, and a replay reproduces it.
@@ -173,15 +173,9 @@ class MissionState:
     def initial(cls, spec: MissionSpec) -> MissionState:
         """The state before the first event: every site at its prior."""
         k = spec.n_sites
-        assumed = spec.fusion.fp_rate  # a mission knows no true FP: the assumed one stands in
-        agent = spec.agent_spec().make_agent(
-            np.asarray(spec.contexts, dtype=float), spec.n_labels, spec.preferred_index, assumed
-        )
-        # each scientist with its own reporter model (an AgentSpec declares one for all)
-        agent.reporters = spec.declared_reporters()
         return cls(
             spec=spec,
-            agent=agent,
+            agent=spec.make_agent(),
             visits=np.zeros(k, dtype=np.int64),
             reports=np.zeros(k, dtype=np.int64),
             scores=np.full(k, np.nan),

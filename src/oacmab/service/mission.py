@@ -50,6 +50,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -60,7 +61,7 @@ from pydantic import (
     model_validator,
 )
 
-from ..agent import IsotropicPrior, Preference
+from ..agent import Agent, IsotropicPrior, Preference
 from ..component import ParamError
 from ..config.messages import FieldError, format_validation_error
 from ..config.schema import component_fields, registry_section
@@ -327,6 +328,20 @@ class MissionSpec(_Strict):
         anonymous source with the assumed FP."""
         return {user: r.make() for user, r in self.reporters.items()}
 
+    def make_agent(self) -> Agent:
+        """The mission's agent, every site at its prior: made by :meth:`agent_spec` as in a
+        simulation (a mission knows no true FP: the assumed one stands in for it), with each
+        scientist declared with their own reporter model (an AgentSpec declares one model
+        for all)."""
+        agent = self.agent_spec().make_agent(
+            np.asarray(self.contexts, dtype=float),
+            self.n_labels,
+            self.preferred_index,
+            self.fusion.fp_rate,
+        )
+        agent.reporters = self.declared_reporters()
+        return agent
+
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True)
 
@@ -360,6 +375,10 @@ def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
             _build(f"reporters.{user}.params", reporter.make)
     except ParamError as exc:
         raise ConfigError(f"{source}: {exc.field}: {exc.allowed}") from None
+    try:  # the agent's own checks (the prior within the numerical domain, ...)
+        spec.make_agent()
+    except ValueError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
     return spec
 
 
