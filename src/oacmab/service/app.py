@@ -372,22 +372,26 @@ def _write_routes(app: FastAPI, service: _Service) -> None:
         h = hashlib.sha256(b"decision").hexdigest()
         return await service.write(request, info, p, key, h, _decision, 200)
 
+    async def posted(
+        request: Request, name: str, role: str, model: type[ObservationIn]
+    ) -> tuple[MissionInfo, Principal, str | None, Any, str]:
+        """The mission, the sender (of ``role``), the Idempotency-Key, the body (a site and
+        a label, checked against the mission) and the body's hash of a reading or report."""
+        request.state.t0 = time.perf_counter()
+        info, p = service.principal(request, name, (role,))
+        key = _key_of(request)
+        obj, h = await _body_of(request, model)
+        _check_site_label(info, obj.site, obj.label)
+        return info, p, key, obj, h
+
     @app.post("/api/missions/{name}/observations", status_code=201)
     async def observations(name: str, request: Request) -> JSONResponse:
-        request.state.t0 = time.perf_counter()
-        info, p = service.principal(request, name, ("robot",))
-        key = _key_of(request)
-        obs, h = await _body_of(request, ObservationIn)
-        _check_site_label(info, obs.site, obs.label)
+        info, p, key, obs, h = await posted(request, name, "robot", ObservationIn)
         return await service.write(request, info, p, key, h, _observation(obs), 201)
 
     @app.post("/api/missions/{name}/reports", status_code=201)
     async def reports(name: str, request: Request) -> JSONResponse:
-        request.state.t0 = time.perf_counter()
-        info, p = service.principal(request, name, ("scientist",))
-        key = _key_of(request)
-        rep, h = await _body_of(request, ReportIn)
-        _check_site_label(info, rep.site, rep.label)
+        info, p, key, rep, h = await posted(request, name, "scientist", ReportIn)
         if rep.negative and not supports_negative():
             raise ApiError(
                 422,

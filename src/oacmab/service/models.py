@@ -31,7 +31,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-__all__ = ["Base", "Event", "Idempotency", "Mission", "Snapshot", "Token"]
+__all__ = ["EVENT_RECORD", "Base", "Event", "Idempotency", "Mission", "Snapshot", "Token"]
 
 
 class Base(DeclarativeBase):
@@ -75,6 +75,23 @@ class Event(Base):
     scores: Mapped[str | None] = mapped_column(Text, nullable=True)
     gamma1: Mapped[float | None] = mapped_column(Float, nullable=True)
     digest: Mapped[str] = mapped_column(String(64), nullable=False)
+
+
+#: The columns of an event as :class:`oacmab.service.base.EventRecord` holds them, in the order
+#: of its fields.
+EVENT_RECORD = (
+    Event.seq,
+    Event.kind,
+    Event.site,
+    Event.label,
+    Event.negative,
+    Event.user,
+    Event.time,
+    Event.step,
+    Event.scores,
+    Event.gamma1,
+    Event.digest,
+)
 
 
 class Idempotency(Base):

@@ -13,47 +13,35 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from sqlalchemy import Connection, select
 
 from ..atomic import atomic_write
-from .base import DivergedError, MissionStorage
+from .base import DivergedError, EventRecord, MissionStorage
 from .engine import MissionState
-from .models import Event
+from .models import EVENT_RECORD, Event
 
 __all__ = ["ReplayResult", "apply_events", "committed_events", "export_events", "replay"]
 
-#: The columns of an event that replaying it needs.
-_REPLAYED = (
-    Event.seq,
-    Event.kind,
-    Event.site,
-    Event.label,
-    Event.negative,
-    Event.user,
-    Event.digest,
-)
 
-
-def committed_events(conn: Connection, mission_id: int, after: int, upto: int) -> Sequence[Any]:
-    """The committed events ``after < seq <= upto`` of the mission, in order: (seq, kind,
-    site, label, negative, user, digest)."""
-    return conn.execute(
-        select(*_REPLAYED)
+def committed_events(conn: Connection, mission_id: int, after: int, upto: int) -> list[EventRecord]:
+    """The committed events ``after < seq <= upto`` of the mission, in order."""
+    rows = conn.execute(
+        select(*EVENT_RECORD)
         .where(Event.mission_id == mission_id, Event.seq > after, Event.seq <= upto)
         .order_by(Event.seq)
     ).all()
+    return [EventRecord(*row) for row in rows]
 
 
-def apply_events(state: MissionState, rows: Sequence[Any], mission: str) -> None:
-    """Apply the events ``rows`` (of :func:`committed_events`) to ``state``; a
-    :class:`DivergedError` when one does not give its stored digest (``state`` is then
-    half-changed and must be dropped)."""
-    for seq, kind, site, label, negative, user, stored in rows:
-        _, digest = state.apply(kind, site, label, negative, user)
-        if digest != stored or state.n_events != seq:
-            raise DivergedError(f"event {seq} of mission {mission!r} does not replay")
+def apply_events(state: MissionState, events: Sequence[EventRecord], mission: str) -> None:
+    """Apply ``events`` (the next ones of the log) to ``state``; a :class:`DivergedError`
+    when one does not give its stored digest (``state`` is then half-changed and must be
+    dropped)."""
+    for ev in events:
+        _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative, ev.user)
+        if digest != ev.digest or state.n_events != ev.seq:
+            raise DivergedError(f"event {ev.seq} of mission {mission!r} does not replay")
 
 
 @dataclass(frozen=True)

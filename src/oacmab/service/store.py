@@ -39,7 +39,7 @@ from .db import make_engine, migrate
 from .engine import MissionState
 from .idempotency import GroupKeys
 from .mission import MissionSpec
-from .models import Event, Idempotency, Mission
+from .models import EVENT_RECORD, Event, Idempotency, Mission
 from .snapshots import snapshot_due, write_snapshot
 from .tokens import Tokens, check_role_and_user
 from .tracing import SPANS, Lap
@@ -52,21 +52,6 @@ __all__ = ["SNAPSHOT_EVERY", "Store"]
 #: is 1.6 MB, ~5 ms CPU to serialise and ~9 ms to load and check, so 200 bounds the replay of
 #: a restart at ~1 s and costs ~8 KB of database per event).
 SNAPSHOT_EVERY = 200
-
-#: The columns of an :class:`~.base.EventRecord`.
-_EVENT = (
-    Event.seq,
-    Event.kind,
-    Event.site,
-    Event.label,
-    Event.negative,
-    Event.user,
-    Event.time,
-    Event.step,
-    Event.scores,
-    Event.gamma1,
-    Event.digest,
-)
 
 
 def _counters(mission_id: int) -> Select[int, int, str]:
@@ -276,7 +261,7 @@ class Store(MissionStorage):
     def events(self, info: MissionInfo, after: int = 0, limit: int = 10_000) -> list[EventRecord]:
         with self.engine.connect() as conn:
             rows = conn.execute(
-                select(*_EVENT)
+                select(*EVENT_RECORD)
                 .where(Event.mission_id == info.id, Event.seq > after)
                 .order_by(Event.seq)
                 .limit(limit)
