@@ -48,7 +48,7 @@ import math
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 from pydantic import (
@@ -93,22 +93,13 @@ def _field(loc: tuple[int | str, ...]) -> str:
     return out
 
 
-# One parameter model per registered component, built by the sweep config's schema builder.
-# The FP rate PSDA assumes is the mission's own field ``fusion.fp_rate`` (the agent spec's
-# assumed_fp_rate), not a parameter of the rule.
-_ASSUMED_FP = frozenset({"fp_rate"})
-_POLICY_PARAMS = registry_section("policy", POLICIES)
-_FUSION_PARAMS = registry_section("fusion", FUSIONS, exclude=_ASSUMED_FP)
-_REDUCER_PARAMS = registry_section("reducer", REDUCERS)
-_REPORTER_PARAMS = registry_section("reporter", REPORTERS)
-
-
 def _params(models: Any, name: Any, params: Any, table: str | None) -> BaseModel | None:
     """The parameters ``params`` of component ``name`` validated by its model in ``models``
-    (a section of :func:`registry_section`), or None for an unknown name (left to the
-    section's ``name`` field). An error is a :class:`FieldError` naming the sub-table
-    ``table`` (in the sweep config's words: ``c = -1.0: must be >= 0``), or, with ``table``
-    None (parameters beside ``name``), the parameter itself."""
+    (a section of :func:`registry_section`: one model per registered component, built by the
+    sweep config's schema builder from the components' declarations), or None for an
+    unknown name (left to the section's ``name`` field). An error is a :class:`FieldError`
+    naming the sub-table ``table`` (in the sweep config's words: ``c = -1.0: must be >=
+    0``), or, with ``table`` None (parameters beside ``name``), the parameter itself."""
     field = models.model_fields.get(name) if isinstance(name, str) else None
     if field is None:
         return None
@@ -125,72 +116,43 @@ def _params(models: Any, name: Any, params: Any, table: str | None) -> BaseModel
         raise FieldError(_field(tuple(err["loc"])), err.get("input"), str(err["msg"])) from None
 
 
-class PolicySection(_Strict):
-    """``[policy]``: the policy's name and its own parameters (``[policy.params]``)."""
+class _NestedSection(_Strict):
+    """A section naming a component, its parameters in ``params`` (validated by the
+    component's model in :attr:`component_models`, kept as given: the unset ones take the
+    component's defaults when it is built)."""
 
-    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
-    params: dict[str, Any] = Field(default_factory=dict)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _check_params(cls, data: Any) -> Any:
-        return _nested(cls, _POLICY_PARAMS, data)
-
-
-class ReporterSection(_Strict):
-    """``[reporters.<user>]``: the reporter model of one scientist (a token user) and its
-    parameters; ``given`` needs its ``fp_rate`` (a mission has no true FP to fall back on)."""
-
-    name: Literal[REPORTERS.names()] = "given"
-    params: dict[str, Any] = Field(default_factory=dict)
+    component_models: ClassVar[Any]
 
     @model_validator(mode="before")
     @classmethod
     def _check_params(cls, data: Any) -> Any:
-        data = _nested(cls, _REPORTER_PARAMS, data)
-        if isinstance(data, dict) and data.get("name", "given") == "given":
-            if data.get("params", {}).get("fp_rate") is None:
-                raise FieldError(
-                    "params", data["params"], "fp_rate = unset: a given reporter needs its FP"
-                )
-        return data
-
-    def make(self) -> Reporter:
-        """The reporter component."""
-        return REPORTERS.get(self.name)(**self.params)
-
-
-def _nested(cls: type[BaseModel], models: Any, data: Any) -> Any:
-    """A section with its component's parameters in ``params``: validated, kept as given
-    (the unset ones take the component's defaults when it is built)."""
-    if not isinstance(data, dict):
-        return data
-    data = {"name": cls.model_fields["name"].default, **data}
-    params = _params(models, data["name"], data.get("params", {}), "params")
-    if params is not None:
-        data["params"] = params.model_dump(exclude_unset=True)
-    return data
-
-
-def _flat(models: Any, fields: tuple[str, ...], default: str) -> Callable[[Any], Any]:
-    """The before-validator of a section whose component parameters sit beside ``name`` (and
-    the section's own ``fields``): they are validated and stored with their defaults."""
-
-    def check(data: Any) -> Any:
         if not isinstance(data, dict):
             return data
-        data = {"name": default, **data}
-        own = {k: v for k, v in data.items() if k in ("name", *fields)}
-        rest = {k: v for k, v in data.items() if k not in own}
-        params = _params(models, data["name"], rest, None)
-        return data if params is None else {**own, **params.model_dump()}
-
-    return check
+        data = {"name": cls.model_fields["name"].default, **data}
+        params = _params(cls.component_models, data["name"], data.get("params", {}), "params")
+        if params is not None:
+            data["params"] = params.model_dump(exclude_unset=True)
+        return data
 
 
 class _FlatSection(_Strict):
-    # the component's parameters are extra fields, each validated by _flat
+    """A section naming a component, its parameters beside ``name`` and the section's own
+    fields: extra fields, validated by the component's model in :attr:`component_models`
+    and stored with their defaults."""
+
     model_config = ConfigDict(extra="allow", frozen=True)
+    component_models: ClassVar[Any]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _check_params(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = {"name": cls.model_fields["name"].default, **data}
+        own = {k: v for k, v in data.items() if k in cls.model_fields}
+        rest = {k: v for k, v in data.items() if k not in own}
+        params = _params(cls.component_models, data["name"], rest, None)
+        return data if params is None else {**own, **params.model_dump()}
 
     @property
     def params(self) -> dict[str, Any]:
@@ -198,22 +160,52 @@ class _FlatSection(_Strict):
         return dict(self.model_extra or {})
 
 
+class PolicySection(_NestedSection):
+    """``[policy]``: the policy's name and its own parameters (``[policy.params]``)."""
+
+    component_models: ClassVar[Any] = registry_section("policy", POLICIES)
+    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class ReporterSection(_NestedSection):
+    """``[reporters.<user>]``: the reporter model of one scientist (a token user) and its
+    parameters; ``given`` needs its ``fp_rate`` (a mission has no true FP to fall back on)."""
+
+    component_models: ClassVar[Any] = registry_section("reporter", REPORTERS)
+    name: Literal[REPORTERS.names()] = "given"
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _given_fp(self) -> ReporterSection:
+        if self.name == "given" and self.params.get("fp_rate") is None:
+            raise FieldError(
+                "params", self.params, "fp_rate = unset: a given reporter needs its FP"
+            )
+        return self
+
+    def make(self) -> Reporter:
+        """The reporter component."""
+        return REPORTERS.get(self.name)(**self.params)
+
+
 class FusionSection(_FlatSection):
     """``[fusion]``: the fusion rule of the scientists' reports, its parameters, and the FP
-    it assumes (``fp_rate``, PSDA's declaration)."""
+    it assumes (``fp_rate``, PSDA's declaration: the agent spec's ``assumed_fp_rate``, not a
+    parameter of the rule)."""
 
+    component_models: ClassVar[Any] = registry_section(
+        "fusion", FUSIONS, exclude=frozenset({"fp_rate"})
+    )
     name: Literal[FUSIONS.names()] = "psda"
     fp_rate: float = component_fields(PSDA)["fp_rate"][1]
-
-    _check = model_validator(mode="before")(_flat(_FUSION_PARAMS, ("fp_rate",), "psda"))
 
 
 class ReductionSection(_FlatSection):
     """``[reduction]``: the mixture reducer and its parameters."""
 
+    component_models: ClassVar[Any] = registry_section("reducer", REDUCERS)
     name: Literal[REDUCERS.names()] = REDUCERS.names()[0]
-
-    _check = model_validator(mode="before")(_flat(_REDUCER_PARAMS, (), REDUCERS.names()[0]))
 
 
 Prior = create_model(
