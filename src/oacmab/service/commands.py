@@ -232,6 +232,11 @@ def _http_loop(http: str, loop: str) -> tuple[str, str]:
 
 def register(sub: Any) -> None:
     """Add ``mission`` (create, token, replay, export, simulate) and ``serve`` to ``sub``."""
+    _register_mission(sub)
+    _register_serve(sub)
+
+
+def _register_mission(sub: Any) -> None:
     mission = sub.add_parser("mission", help="create and operate a mission (service database)")
     msub = mission.add_subparsers(dest="mission_command", required=True, metavar="COMMAND")
 
@@ -274,6 +279,8 @@ def register(sub: Any) -> None:
     p.add_argument("--out", help="write the run (arms, labels, regret, psi) as JSON")
     p.set_defaults(handler=_needs_serve(_simulate))
 
+
+def _register_serve(sub: Any) -> None:
     p = sub.add_parser("serve", help="serve the missions of a database (API and web page)")
     p.add_argument("--db", required=True, help=_DB_HELP)
     p.add_argument("--host", default="127.0.0.1", help="default 127.0.0.1 (this machine only)")

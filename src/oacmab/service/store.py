@@ -41,7 +41,7 @@ from .idempotency import GroupKeys
 from .mission import MissionSpec
 from .models import EVENT_RECORD, Event, Idempotency, Mission
 from .snapshots import snapshot_due, write_snapshot
-from .tokens import Tokens, check_role_and_user
+from .tokens import Tokens
 from .tracing import SPANS, Lap
 from .writer import Done, Job, MissionWriter, Outcome, apply_group, settle
 
@@ -136,7 +136,6 @@ class Store(MissionStorage):
         return info
 
     def create_token(self, mission: str, role: str, user: str) -> str:
-        check_role_and_user(role, user)
         return self.tokens.create(self.require_mission(mission), role, user)
 
     def authenticate(self, token: str) -> Principal | None:

@@ -18,7 +18,7 @@ from ..errors import UserError
 from .base import ROLES, MissionInfo, Principal
 from .models import Mission, Token
 
-__all__ = ["Tokens", "check_role_and_user", "hash_token"]
+__all__ = ["Tokens", "hash_token"]
 
 
 def hash_token(token: str) -> str:
@@ -26,7 +26,7 @@ def hash_token(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
-def check_role_and_user(role: str, user: str) -> None:
+def _check_role_and_user(role: str, user: str) -> None:
     """A :class:`UserError` naming the option unless ``role`` is one of :data:`ROLES` and
     ``user`` a name of 1 to 64 characters."""
     if role not in ROLES:
@@ -45,7 +45,7 @@ class Tokens:
     def create(self, info: MissionInfo, role: str, user: str) -> str:
         """A new token for ``user`` with ``role`` on mission ``info``; a scientist of a
         mission that declares its reporters must be one of them."""
-        check_role_and_user(role, user)
+        _check_role_and_user(role, user)
         reporters = info.spec.reporters
         if role == "scientist" and reporters and user not in reporters:
             names = ", ".join(sorted(reporters))
