@@ -116,12 +116,15 @@ def _params(models: Any, name: Any, params: Any, table: str | None) -> BaseModel
         raise FieldError(_field(tuple(err["loc"])), err.get("input"), str(err["msg"])) from None
 
 
-class _NestedSection(_Strict):
-    """A section naming a component, its parameters in ``params`` (validated by the
-    component's model in :attr:`component_models`, kept as given: the unset ones take the
-    component's defaults when it is built)."""
+class _ComponentSection(_Strict):
+    """A section naming a registered component (``name``) and its parameters, validated by
+    the component's model in :attr:`component_models`: in ``params``, kept as given (the
+    unset ones take the component's defaults when it is built), or, with :attr:`flat`,
+    beside ``name`` and the section's own fields (extra fields, stored with their
+    defaults)."""
 
     component_models: ClassVar[Any]
+    flat: ClassVar[bool] = False
 
     @model_validator(mode="before")
     @classmethod
@@ -129,30 +132,22 @@ class _NestedSection(_Strict):
         if not isinstance(data, dict):
             return data
         data = {"name": cls.model_fields["name"].default, **data}
-        params = _params(cls.component_models, data["name"], data.get("params", {}), "params")
-        if params is not None:
-            data["params"] = params.model_dump(exclude_unset=True)
-        return data
-
-
-class _FlatSection(_Strict):
-    """A section naming a component, its parameters beside ``name`` and the section's own
-    fields: extra fields, validated by the component's model in :attr:`component_models`
-    and stored with their defaults."""
-
-    model_config = ConfigDict(extra="allow", frozen=True)
-    component_models: ClassVar[Any]
-
-    @model_validator(mode="before")
-    @classmethod
-    def _check_params(cls, data: Any) -> Any:
-        if not isinstance(data, dict):
-            return data
-        data = {"name": cls.model_fields["name"].default, **data}
+        if not cls.flat:
+            params = _params(cls.component_models, data["name"], data.get("params", {}), "params")
+            return (
+                data
+                if params is None
+                else {**data, "params": params.model_dump(exclude_unset=True)}
+            )
         own = {k: v for k, v in data.items() if k in cls.model_fields}
         rest = {k: v for k, v in data.items() if k not in own}
         params = _params(cls.component_models, data["name"], rest, None)
         return data if params is None else {**own, **params.model_dump()}
+
+
+class _FlatSection(_ComponentSection):
+    model_config = ConfigDict(extra="allow", frozen=True)
+    flat: ClassVar[bool] = True
 
     @property
     def params(self) -> dict[str, Any]:
@@ -160,7 +155,7 @@ class _FlatSection(_Strict):
         return dict(self.model_extra or {})
 
 
-class PolicySection(_NestedSection):
+class PolicySection(_ComponentSection):
     """``[policy]``: the policy's name and its own parameters (``[policy.params]``)."""
 
     component_models: ClassVar[Any] = registry_section("policy", POLICIES)
@@ -168,7 +163,7 @@ class PolicySection(_NestedSection):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
-class ReporterSection(_NestedSection):
+class ReporterSection(_ComponentSection):
     """``[reporters.<user>]``: the reporter model of one scientist (a token user) and its
     parameters; ``given`` needs its ``fp_rate`` (a mission has no true FP to fall back on)."""
 
