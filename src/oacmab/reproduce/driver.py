@@ -30,16 +30,16 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
+from ..analysis import final_regret
 from ..config import parse_config
 from ..errors import UserError
 from ..runner import run_sweep
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
 from ..storage import load_reports, load_results
-from .experiments import EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
+from .experiments import DEFAULT_ROOT_SEED, EXPERIMENTS, POSTERIOR_PARAMS, sweep_config
 from .finals import sweep_final_regrets
 
-DEFAULT_ROOT_SEED = 2024
 POSTERIOR = "posterior-transitions"
 FIGURES = "figures"
 TIMINGS = "timings.json"
@@ -234,7 +234,7 @@ def final_regrets_table(out: Path) -> pd.DataFrame:
         if name == POSTERIOR:
             meta = json.loads((d / "meta.json").read_text())
             st = pd.read_parquet(d / "steps.parquet")
-            fin = st[st.t == st.t.max()][["scenario", "agent", "run", "regret"]]
+            fin = final_regret(st)[["scenario", "agent", "run", "regret"]]
             frames.append(
                 fin.assign(
                     experiment=name,
