@@ -64,7 +64,7 @@ from pydantic import (
 from ..agent import Agent, IsotropicPrior, Preference
 from ..component import ParamError
 from ..config.messages import FieldError, format_validation_error
-from ..config.schema import component_fields, registry_section
+from ..config.schema import SCENARIO_RESOLVED, component_fields, registry_section
 from ..errors import ConfigError
 from ..fusion import FUSIONS, PSDA, REPORTERS, Reporter
 from ..policy import POLICIES
@@ -189,9 +189,8 @@ class FusionSection(_FlatSection):
     it assumes (``fp_rate``, PSDA's declaration: the agent spec's ``assumed_fp_rate``, not a
     parameter of the rule)."""
 
-    component_models: ClassVar[Any] = registry_section(
-        "fusion", FUSIONS, exclude=frozenset({"fp_rate"})
-    )
+    # the assumed FP parameter of the rules (assumed_fp_param) is the section's fp_rate
+    component_models: ClassVar[Any] = registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
     name: Literal[FUSIONS.names()] = "psda"
     fp_rate: float = component_fields(PSDA)["fp_rate"][1]
 
