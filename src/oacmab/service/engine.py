@@ -1,10 +1,11 @@
 """The mission's beliefs as a deterministic function of its event log.
 
-The only places that know how the library's :class:`~oacmab.Agent` is built and asked for a
-decision are :func:`build_agent` and :func:`decide`; everything else goes through
-:class:`MissionState`, which applies one event at a time and returns the digest of what
-changed. Replaying the same events in the same order through a fresh state gives the same
-beliefs bit for bit (the library is deterministic), hence the same digests: that is what
+The agent is built in one place, :meth:`MissionSpec.make_agent`: the mission's
+:class:`~oacmab.sim.AgentSpec` makes it, as in a simulation, and the mission's reporters are
+declared to it; it is asked for a decision only by :func:`decide`. Everything else goes
+through :class:`MissionState`, which applies one event at a time and returns the digest of
+what changed. Replaying the same events in the same order through a fresh state gives the
+same beliefs bit for bit (the library is deterministic), hence the same digests: that is what
 ``oacmab mission replay`` checks.
 
 Decision randomness: step t draws from ``np.random.default_rng([seed, t])``, so a decision
@@ -19,23 +20,20 @@ import inspect
 import io
 import json
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from scipy.special import softmax
 
-from ..agent import Agent, IsotropicPrior, Preference
+from ..agent import Agent
 from ..agent.agent import agent_checksum
-from ..fusion import FUSIONS, REPORTERS, FusionInfo
+from ..fusion import REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
-from ..policy import POLICIES, Policy
-from ..reduction import REDUCERS
-from .mission import MissionSpec
+from .mission import MissionSpec, parse_mission
 
 __all__ = [
     "SNAPSHOT_FORMAT",
     "MissionState",
-    "build_agent",
     "decide",
     "decision_rng",
     "psi_summary",
@@ -43,36 +41,6 @@ __all__ = [
 
 #: The format of a stored snapshot of the served state (:meth:`MissionState.to_snapshot`).
 SNAPSHOT_FORMAT = "oacmab-mission-state/1"
-
-
-def make_policy(spec: MissionSpec) -> Policy:
-    """The mission's policy component (its parameters validated by the library)."""
-    return cast(Policy, POLICIES.create(spec.policy.name, **spec.policy.params))
-
-
-def make_reporters(spec: MissionSpec, only: str | None = None) -> dict[str, Any]:
-    """The declared reporters (token users) as the library's reporter components."""
-    return {
-        user: REPORTERS.create(r.name, **r.params)
-        for user, r in spec.reporters.items()
-        if only is None or user == only
-    }
-
-
-def build_agent(spec: MissionSpec) -> Agent:
-    """The library agent of a mission, with every site at its prior."""
-    fusion_params = {"fp_rate": spec.fusion.fp_rate} if spec.fusion.name == "psda" else {}
-    return Agent(
-        np.asarray(spec.contexts, dtype=float),
-        spec.n_labels,
-        spec.preferred_index,
-        policy=make_policy(spec),
-        fusion=FUSIONS.create(spec.fusion.name, **fusion_params),
-        reducer=REDUCERS.create(spec.reduction.name, max_components=spec.reduction.max_components),
-        prior=IsotropicPrior(mean=spec.prior.mean, cov_scale=spec.prior.cov_scale),
-        preference=Preference(epsilon=spec.preference_epsilon),
-        reporters=make_reporters(spec) or None,
-    )
 
 
 def supports_negative() -> bool:
@@ -144,6 +112,49 @@ def psi_summary(
     return mean, low, high
 
 
+def _snapshot_entries(data: bytes, checksum: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The arrays of a snapshot and its meta table, once its checksum and format are right
+    (a ``ValueError`` saying why otherwise)."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        entries = {name: np.array(npz[name]) for name in npz.files}
+    if "checksum" not in entries or "meta" not in entries:
+        raise ValueError("no checksum or meta entry")
+    if str(entries["checksum"]) != checksum or agent_checksum(entries) != checksum:
+        raise ValueError("checksum mismatch: the snapshot was changed or damaged")
+    meta = json.loads(str(entries["meta"]))
+    if meta.get("format") != SNAPSHOT_FORMAT:
+        raise ValueError(f"format {meta.get('format')!r}, expected {SNAPSHOT_FORMAT!r}")
+    return entries, meta
+
+
+def _entry(
+    entries: dict[str, np.ndarray], name: str, shape: tuple[int, ...], dtype: Any
+) -> np.ndarray:
+    """A C-contiguous copy of the snapshot array ``name``, which must have ``shape`` and
+    ``dtype``."""
+    arr = entries[name]
+    if arr.shape != shape or arr.dtype != np.dtype(dtype):
+        raise ValueError(f"{name}: {arr.dtype} {arr.shape}, expected {dtype} {shape}")
+    return np.array(arr, order="C")
+
+
+def _snapshot_beliefs(
+    entries: dict[str, np.ndarray], n_sites: int, dim: int
+) -> tuple[GaussianMixture, ...]:
+    """The ``n_sites`` beliefs of a snapshot (mixtures of dimension ``dim``), validated and
+    bit for bit as stored."""
+    beliefs = []
+    for k in range(n_sites):
+        w = entries[f"weights_{k}"]
+        m, c = entries[f"means_{k}"], entries[f"covs_{k}"]
+        if m.ndim != 2 or m.shape[1] != dim:
+            raise ValueError(f"means_{k}: shape {m.shape}, expected (M, {dim})")
+        GaussianMixture(w, m, c)  # validates (shapes, weights, SPD) ...
+        w, m, c = (np.array(x, dtype=np.float64, order="C") for x in (w, m, c))
+        beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+    return tuple(beliefs)
+
+
 @dataclass
 class MissionState:
     """The served state of one mission: the agent after ``n_events`` events, and tallies."""
@@ -160,10 +171,11 @@ class MissionState:
 
     @classmethod
     def initial(cls, spec: MissionSpec) -> MissionState:
+        """The state before the first event: every site at its prior."""
         k = spec.n_sites
         return cls(
             spec=spec,
-            agent=build_agent(spec),
+            agent=spec.make_agent(),
             visits=np.zeros(k, dtype=np.int64),
             reports=np.zeros(k, dtype=np.int64),
             scores=np.full(k, np.nan),
@@ -229,45 +241,20 @@ class MissionState:
         must be the initial state of the same mission. Raises ``ValueError`` saying why on
         any problem (then this state must not be used: it may be half-changed)."""
         spec, a = self.spec, self.agent
-        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            entries = {name: np.array(npz[name]) for name in npz.files}
-        if "checksum" not in entries or "meta" not in entries:
-            raise ValueError("no checksum or meta entry")
-        if str(entries["checksum"]) != checksum or agent_checksum(entries) != checksum:
-            raise ValueError("checksum mismatch: the snapshot was changed or damaged")
-        meta = json.loads(str(entries["meta"]))
-        if meta.get("format") != SNAPSHOT_FORMAT:
-            raise ValueError(f"format {meta.get('format')!r}, expected {SNAPSHOT_FORMAT!r}")
+        entries, meta = _snapshot_entries(data, checksum)
         if meta["spec"] != spec_digest(spec):
             raise ValueError("written for another mission file")
         if meta["preferred_label"] != a.preferred_label:
             raise ValueError("another preferred label")
         n_sites, n_labels = spec.n_sites, spec.n_labels
-
-        def array(name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
-            arr = entries[name]
-            if arr.shape != shape or arr.dtype != np.dtype(dtype):
-                raise ValueError(f"{name}: {arr.dtype} {arr.shape}, expected {dtype} {shape}")
-            return np.array(arr, order="C")
-
-        a.counts = array("counts", (n_sites,), np.float64)
-        a.successes = array("successes", (n_sites,), np.float64)
-        a.label_counts = array("label_counts", (n_sites, n_labels), np.float64)
-        a.label_trials = array("label_trials", (n_sites, n_labels), np.float64)
-        self.visits = array("visits", (n_sites,), np.int64)
-        self.reports = array("reports", (n_sites,), np.int64)
-        self.scores = array("scores", (n_sites,), np.float64)
-        dim = a.beliefs[0].dim
-        beliefs = []
-        for k in range(n_sites):
-            w = entries[f"weights_{k}"]
-            m, c = entries[f"means_{k}"], entries[f"covs_{k}"]
-            if m.ndim != 2 or m.shape[1] != dim:
-                raise ValueError(f"means_{k}: shape {m.shape}, expected (M, {dim})")
-            GaussianMixture(w, m, c)  # validates (shapes, weights, SPD) ...
-            w, m, c = (np.array(x, dtype=np.float64, order="C") for x in (w, m, c))
-            beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
-        a.beliefs = tuple(beliefs)
+        a.counts = _entry(entries, "counts", (n_sites,), np.float64)
+        a.successes = _entry(entries, "successes", (n_sites,), np.float64)
+        a.label_counts = _entry(entries, "label_counts", (n_sites, n_labels), np.float64)
+        a.label_trials = _entry(entries, "label_trials", (n_sites, n_labels), np.float64)
+        self.visits = _entry(entries, "visits", (n_sites,), np.int64)
+        self.reports = _entry(entries, "reports", (n_sites,), np.int64)
+        self.scores = _entry(entries, "scores", (n_sites,), np.float64)
+        a.beliefs = _snapshot_beliefs(entries, n_sites, a.beliefs[0].dim)
         if set(meta["reporters"]) != set(a.reporters):
             raise ValueError("other reporters than the mission declares")
         a.reporters = {n: REPORTERS.from_dict(meta["reporters"][n]) for n in a.reporters}
@@ -359,9 +346,7 @@ class MissionState:
 def warm_up() -> None:
     """Run every compiled kernel once (decision, reading, report) so that the first request
     does not wait for the JIT compiler."""
-    from .mission import MissionSpec
-
-    spec = MissionSpec.model_validate(
+    spec = parse_mission(
         {
             "name": "warm-up",
             "labels": ["a", "b", "c"],

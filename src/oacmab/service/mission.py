@@ -33,7 +33,12 @@ Example (``examples/mission.toml``)::
                                        # one learned online ("learned", params a, b, quantile)
 
 Every field is validated once, here; a mistake raises :class:`~oacmab.errors.ConfigError`
-naming the field (``sites[2].x: ...``).
+naming the field (``sites[2].x: ...``). The component sections are not declared here: the
+parameters of ``[policy]``, ``[fusion]``, ``[reduction]`` and ``[reporters.*]`` are validated
+by the models the sweep config's schema builder derives from the registered components
+(:func:`oacmab.config.schema.registry_section`), so a default, bound or doc exists once, on the
+component. A validated mission is an :class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.
+agent_spec`) plus its sites and declared reporters.
 """
 
 from __future__ import annotations
@@ -41,9 +46,11 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -54,16 +61,20 @@ from pydantic import (
     model_validator,
 )
 
-from ..agent import IsotropicPrior, Preference
-from ..config.schema import component_fields
+from ..agent import Agent, IsotropicPrior, Preference
+from ..component import ParamError
+from ..config.messages import FieldError, format_validation_error
+from ..config.schema import SCENARIO_RESOLVED, component_fields, registry_section
 from ..errors import ConfigError
-from ..fusion import FUSIONS, PSDA
+from ..fusion import FUSIONS, PSDA, REPORTERS, Reporter
 from ..policy import POLICIES
-from ..reduction import REDUCERS, Runnalls
+from ..reduction import REDUCERS
+from ..sim.specs import AgentSpec
 
 __all__ = ["MissionSpec", "load_mission", "parse_mission"]
 
 _NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+_T = TypeVar("_T")
 
 
 class _Strict(BaseModel):
@@ -75,41 +86,137 @@ class Site(_Strict):
     x: list[float] = Field(min_length=1)
 
 
-# The sections' fields, defaults and bounds come from the components' own declarations
-# (oacmab.component.param), and the names from the registries: nothing is declared twice.
+def _field(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _params(models: Any, name: Any, params: Any, table: str | None) -> BaseModel | None:
+    """The parameters ``params`` of component ``name`` validated by its model in ``models``
+    (a section of :func:`registry_section`: one model per registered component, built by the
+    sweep config's schema builder from the components' declarations), or None for an
+    unknown name (left to the section's ``name`` field). An error is a :class:`FieldError`
+    naming the sub-table ``table`` (in the sweep config's words: ``c = -1.0: must be >=
+    0``), or, with ``table`` None (parameters beside ``name``), the parameter itself."""
+    field = models.model_fields.get(name) if isinstance(name, str) else None
+    if field is None:
+        return None
+    model = field.annotation
+    if table is not None and not isinstance(params, dict):
+        raise FieldError(table, params, "must be a table")
+    try:
+        return model.model_validate(params)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        if table is not None:
+            what = format_validation_error(exc, model).removeprefix("config error: ")
+            raise FieldError(table, params, what) from None
+        raise FieldError(_field(tuple(err["loc"])), err.get("input"), str(err["msg"])) from None
+
+
+class _ComponentSection(_Strict):
+    """A section naming a registered component (``name``) and its parameters, validated by
+    the component's model in :attr:`component_models`: in ``params``, kept as given (the
+    unset ones take the component's defaults when it is built), or, with :attr:`flat`,
+    beside ``name`` and the section's own fields (extra fields, stored with their
+    defaults)."""
+
+    component_models: ClassVar[Any]
+    flat: ClassVar[bool] = False
+
+    @model_validator(mode="before")
+    @classmethod
+    def _check_params(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = {"name": cls.model_fields["name"].default, **data}
+        if not cls.flat:
+            params = _params(cls.component_models, data["name"], data.get("params", {}), "params")
+            return (
+                data
+                if params is None
+                else {**data, "params": params.model_dump(exclude_unset=True)}
+            )
+        own = {k: v for k, v in data.items() if k in cls.model_fields}
+        rest = {k: v for k, v in data.items() if k not in own}
+        params = _params(cls.component_models, data["name"], rest, None)
+        return data if params is None else {**own, **params.model_dump()}
+
+
+class _FlatSection(_ComponentSection):
+    model_config = ConfigDict(extra="allow", frozen=True)
+    flat: ClassVar[bool] = True
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The component's parameters (every one, defaults filled in)."""
+        return dict(self.model_extra or {})
+
+
+class PolicySection(_ComponentSection):
+    """``[policy]``: the policy's name and its own parameters (``[policy.params]``)."""
+
+    component_models: ClassVar[Any] = registry_section("policy", POLICIES)
+    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class ReporterSection(_ComponentSection):
+    """``[reporters.<user>]``: the reporter model of one scientist (a token user) and its
+    parameters; ``given`` needs its ``fp_rate`` (a mission has no true FP to fall back on)."""
+
+    component_models: ClassVar[Any] = registry_section("reporter", REPORTERS)
+    name: Literal[REPORTERS.names()] = "given"
+    params: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _given_fp(self) -> ReporterSection:
+        if self.name == "given" and self.params.get("fp_rate") is None:
+            raise FieldError(
+                "params", self.params, "fp_rate = unset: a given reporter needs its FP"
+            )
+        return self
+
+    def make(self) -> Reporter:
+        """The reporter component."""
+        return REPORTERS.get(self.name)(**self.params)
+
+
+class FusionSection(_FlatSection):
+    """``[fusion]``: the fusion rule of the scientists' reports, its parameters, and the FP
+    it assumes (``fp_rate``, PSDA's declaration: the agent spec's ``assumed_fp_rate``, not a
+    parameter of the rule)."""
+
+    # the assumed FP parameter of the rules (assumed_fp_param) is the section's fp_rate
+    component_models: ClassVar[Any] = registry_section("fusion", FUSIONS, exclude=SCENARIO_RESOLVED)
+    name: Literal[FUSIONS.names()] = "psda"
+    fp_rate: float = component_fields(PSDA)["fp_rate"][1]
+
+
+class ReductionSection(_FlatSection):
+    """``[reduction]``: the mixture reducer and its parameters."""
+
+    component_models: ClassVar[Any] = registry_section("reducer", REDUCERS)
+    name: Literal[REDUCERS.names()] = REDUCERS.names()[0]
+
+
 Prior = create_model(
     "Prior",
     __base__=_Strict,
     __doc__="``[prior]``: the isotropic prior of every site (IsotropicPrior).",
     **component_fields(IsotropicPrior),
 )
+_PREFERENCE = component_fields(Preference)["epsilon"]
 
 
-class PolicySection(_Strict):
-    name: Literal[tuple(n for n in POLICIES.names() if n != "oracle")] = POLICIES.names()[0]
-    params: dict[str, Any] = Field(default_factory=dict)
-
-
-FusionSection = create_model(
-    "FusionSection",
-    __base__=_Strict,
-    __doc__="``[fusion]``: the fusion rule of the scientists' reports and its assumed FP.",
-    name=(Literal[FUSIONS.names()], "psda"),
-    **component_fields(PSDA),
-)
-ReductionSection = create_model(
-    "ReductionSection",
-    __base__=_Strict,
-    __doc__="``[reduction]``: the mixture reducer.",
-    name=(Literal[REDUCERS.names()], REDUCERS.names()[0]),
-    **component_fields(Runnalls),
-)
-_PREFERENCE = dict(component_fields(Preference))["epsilon"]
-
-
-class ReporterSection(_Strict):
-    name: Literal["given", "learned"] = "given"
-    params: dict[str, Any] = Field(default_factory=dict)
+def _build(where: str, factory: Callable[..., _T], **params: Any) -> _T:
+    """A component; its own cross-parameter check's :class:`ParamError` names ``where``."""
+    try:
+        return factory(**params)
+    except ParamError as exc:
+        raise ParamError(where, exc.value, f"{exc.field} = {exc.value!r}: {exc.allowed}") from None
 
 
 class MissionSpec(_Strict):
@@ -133,6 +240,13 @@ class MissionSpec(_Strict):
     def _distinct_labels(cls, v: list[str]) -> list[str]:
         if len(set(v)) != len(v) or any(not s for s in v):
             raise ValueError("labels must be distinct, non-empty names")
+        return v
+
+    @field_validator("reporters")
+    @classmethod
+    def _reporter_names(cls, v: dict[str, ReporterSection]) -> dict[str, ReporterSection]:
+        if any(not 1 <= len(user) <= 64 for user in v):
+            raise ValueError("every reporter is a token user: a name of 1 to 64 characters")
         return v
 
     @model_validator(mode="after")
@@ -182,6 +296,38 @@ class MissionSpec(_Strict):
         """:math:`x_c + x_k` of every site, (K, C) as lists."""
         return [[a + b for a, b in zip(self.x_common, s.x, strict=True)] for s in self.sites]
 
+    def agent_spec(self) -> AgentSpec:
+        """The mission's agent as the simulator's :class:`~oacmab.sim.AgentSpec`: its
+        components, and ``fusion.fp_rate`` as the assumed FP (``assumed_fp_rate``). A
+        component's own cross-parameter check raises :class:`ParamError` naming its section."""
+        return AgentSpec(
+            _build("policy.params", POLICIES.get(self.policy.name), **self.policy.params),
+            _build("fusion", FUSIONS.get(self.fusion.name), **self.fusion.params),
+            _build("reduction", REDUCERS.get(self.reduction.name), **self.reduction.params),
+            _build("prior", IsotropicPrior, **self.prior.model_dump()),
+            _build("preference_epsilon", Preference, epsilon=self.preference_epsilon),
+            assumed_fp_rate=self.fusion.fp_rate,
+        )
+
+    def declared_reporters(self) -> dict[str, Reporter]:
+        """The scientists (token users) as the library's reporter components; empty: one
+        anonymous source with the assumed FP."""
+        return {user: r.make() for user, r in self.reporters.items()}
+
+    def make_agent(self) -> Agent:
+        """The mission's agent, every site at its prior: made by :meth:`agent_spec` as in a
+        simulation (a mission knows no true FP: the assumed one stands in for it), with each
+        scientist declared with their own reporter model (an AgentSpec declares one model
+        for all)."""
+        agent = self.agent_spec().make_agent(
+            np.asarray(self.contexts, dtype=float),
+            self.n_labels,
+            self.preferred_index,
+            self.fusion.fp_rate,
+        )
+        agent.reporters = self.declared_reporters()
+        return agent
+
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True)
 
@@ -190,11 +336,17 @@ class MissionSpec(_Strict):
         return cls.model_validate_json(text)
 
 
-def _field(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "mission"
+def _message(exc: ValidationError) -> str:
+    """``field: what is wrong`` for the first error of ``exc`` (a component section's
+    :class:`FieldError` names the parameter inside the section)."""
+    err = exc.errors()[0]
+    msg = str(err["msg"]).removeprefix("Value error, ")
+    loc = _field(tuple(err["loc"]))
+    inner = (err.get("ctx") or {}).get("error")
+    if isinstance(inner, FieldError):
+        loc = f"{loc}.{inner.field}" if loc and inner.field else loc or inner.field
+        msg = inner.allowed
+    return f"{loc}: {msg}" if loc else msg  # a model check names its field itself
 
 
 def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
@@ -202,23 +354,17 @@ def parse_mission(data: dict[str, Any], source: str = "mission") -> MissionSpec:
     try:
         spec = MissionSpec.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        loc = tuple(err["loc"])
-        where = f"{_field(loc)}: " if loc else ""  # a model check names its field itself
-        raise ConfigError(f"{source}: {where}{msg}") from None
-    # the policy's own parameters are checked by the library's policy component
-    from .engine import make_policy, make_reporters
-
-    try:
-        make_policy(spec)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{source}: policy.params: {exc}") from None
-    for user in spec.reporters:
-        try:
-            make_reporters(spec, only=user)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{source}: reporters.{user}: {exc}") from None
+        raise ConfigError(f"{source}: {_message(exc)}") from None
+    try:  # the components' own cross-parameter checks
+        spec.agent_spec()
+        for user, reporter in spec.reporters.items():
+            _build(f"reporters.{user}.params", reporter.make)
+    except ParamError as exc:
+        raise ConfigError(f"{source}: {exc.field}: {exc.allowed}") from None
+    try:  # the agent's own checks (the prior within the numerical domain, ...)
+        spec.make_agent()
+    except ValueError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
     return spec
 
 

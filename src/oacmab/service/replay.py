@@ -1,17 +1,47 @@
-"""Replay and export of a mission's event log."""
+"""Replay and export of a mission's event log.
+
+Two replays: the server's, which brings its cached state up to the committed log
+(:func:`committed_events`, :func:`apply_events`, every stored digest checked), and
+``oacmab mission replay`` (:func:`replay`), which recomputes a whole mission from its events
+with the library, without snapshots, and also checks every decision and gamma1.
+"""
 
 from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import atomic_write
-from .engine import MissionState
-from .store import Store
+from sqlalchemy import Connection, select
 
-__all__ = ["ReplayResult", "export_events", "replay"]
+from ..atomic import atomic_write
+from .base import DivergedError, EventRecord, MissionStorage
+from .engine import MissionState
+from .models import EVENT_RECORD, Event
+
+__all__ = ["ReplayResult", "apply_events", "committed_events", "export_events", "replay"]
+
+
+def committed_events(conn: Connection, mission_id: int, after: int, upto: int) -> list[EventRecord]:
+    """The committed events ``after < seq <= upto`` of the mission, in order."""
+    rows = conn.execute(
+        select(*EVENT_RECORD)
+        .where(Event.mission_id == mission_id, Event.seq > after, Event.seq <= upto)
+        .order_by(Event.seq)
+    ).all()
+    return [EventRecord(*row) for row in rows]
+
+
+def apply_events(state: MissionState, events: Sequence[EventRecord], mission: str) -> None:
+    """Apply ``events`` (the next ones of the log) to ``state``; a :class:`DivergedError`
+    when one does not give its stored digest (``state`` is then half-changed and must be
+    dropped)."""
+    for ev in events:
+        _, digest = state.apply(ev.kind, ev.site, ev.label, ev.negative, ev.user)
+        if digest != ev.digest or state.n_events != ev.seq:
+            raise DivergedError(f"event {ev.seq} of mission {mission!r} does not replay")
 
 
 @dataclass(frozen=True)
@@ -24,7 +54,7 @@ class ReplayResult:
     message: str
 
 
-def replay(store: Store, name: str) -> ReplayResult:
+def replay(store: MissionStorage, name: str) -> ReplayResult:
     """Recompute the beliefs of mission ``name`` from its events with the library."""
     info = store.require_mission(name)
     state = MissionState.initial(info.spec)
@@ -56,7 +86,7 @@ def replay(store: Store, name: str) -> ReplayResult:
     )
 
 
-def export_events(store: Store, name: str, out: Path) -> Path:
+def export_events(store: MissionStorage, name: str, out: Path) -> Path:
     """Write the events of mission ``name`` to ``out/events.parquet`` (atomically)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
