@@ -11,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from ..agent import Agent, Forgetting, IsotropicPrior, Preference
 from ..component import Component, ParamError, param
 from ..fusion import FUSIONS, Fusion, GivenFP, NoFusion, Reporter
@@ -33,7 +35,8 @@ class ScenarioSpec(Component):
         0.5, "P(element = 1) of the binary contexts x_c and x_k (paper: 0.5).", ge=0.0, le=1.0
     )
     # changing goals and switching sites (oacmab.sim.dynamics); the defaults are the paper's
-    # static study. The tuple-valued fields are configured by config/schema.py.
+    # static study. The tuple-valued fields are configured by config/schema.py and checked
+    # here (_check_dynamics, check_horizon), so the spec imports nothing that uses it.
     preference_every: int = param(
         0,
         "Switch the preferred label every N steps (0: never), to the next label of "
@@ -64,15 +67,80 @@ class ScenarioSpec(Component):
             raise ParamError(
                 "theta_high", self.theta_high, f"must be >= theta_low = {self.theta_low!r}"
             )
-        from .dynamics import check_dynamics
-
-        check_dynamics(self)
+        _check_dynamics(self)
 
     def check_horizon(self, horizon: int) -> None:
         """Every scheduled step must be in 1..T (a :class:`ParamError` naming the entry)."""
-        from .dynamics import check_horizon
+        for j, (step, label) in enumerate(self.preference_schedule):
+            if step > horizon:
+                raise ParamError(
+                    f"preference_schedule[{j}]",
+                    [step, label],
+                    f"must have a step in 1..T = 1..{horizon} (the horizon)",
+                )
+        for j, step in enumerate(self.site_switch_steps):
+            if step > horizon:
+                raise ParamError(
+                    f"site_switch_steps[{j}]", step, f"must be a step in 1..T = 1..{horizon}"
+                )
 
-        check_horizon(self, horizon)
+
+def _int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _check_dynamics(spec: ScenarioSpec) -> None:
+    """Check (and normalise to tuples) the tuple-valued dynamics fields of ``spec``; raise a
+    :class:`ParamError` naming the entry (``preference_schedule[1]``)."""
+    n_labels = spec.n_labels
+    labels = f"a label in 0..{n_labels - 1} (n_labels = {n_labels})"
+    sched = spec.preference_schedule
+    if not isinstance(sched, list | tuple):
+        raise ParamError("preference_schedule", sched, "must be a list of [step, label] pairs")
+    pairs: list[tuple[int, int]] = []
+    for j, entry in enumerate(sched):
+        where = f"preference_schedule[{j}]"
+        if not isinstance(entry, list | tuple) or len(entry) != 2:
+            raise ParamError(where, entry, "must be a pair [step, label]")
+        step, label = entry
+        if not _int(step) or step < 1:
+            raise ParamError(where, list(entry), "must have a step >= 1 (an integer)")
+        if not _int(label) or not 0 <= label < n_labels:
+            raise ParamError(where, list(entry), f"must have {labels}")
+        if pairs and step <= pairs[-1][0]:
+            raise ParamError(
+                where, list(entry), f"must have a step after the previous one ({pairs[-1][0]})"
+            )
+        pairs.append((int(step), int(label)))
+    order = spec.preference_order
+    if not isinstance(order, list | tuple):
+        raise ParamError("preference_order", order, "must be a list of labels")
+    for j, label in enumerate(order):
+        if not _int(label) or not 0 <= label < n_labels:
+            raise ParamError(f"preference_order[{j}]", label, f"must be {labels}")
+    if order and spec.preference_every == 0:
+        raise ParamError(
+            "preference_order", list(order), "needs preference_every > 0 (the switch period)"
+        )
+    if pairs and spec.preference_every:
+        raise ParamError(
+            "preference_schedule",
+            [list(p) for p in pairs],
+            "cannot be combined with preference_every (use one of them)",
+        )
+    steps = spec.site_switch_steps
+    if not isinstance(steps, list | tuple):
+        raise ParamError("site_switch_steps", steps, "must be a list of steps")
+    for j, step in enumerate(steps):
+        if not _int(step) or step < 1:
+            raise ParamError(f"site_switch_steps[{j}]", step, "must be a step >= 1 (an integer)")
+        if j and step <= steps[j - 1]:
+            raise ParamError(
+                f"site_switch_steps[{j}]", step, f"must be after the previous one ({steps[j - 1]})"
+            )
+    object.__setattr__(spec, "preference_schedule", tuple(pairs))
+    object.__setattr__(spec, "preference_order", tuple(int(x) for x in order))
+    object.__setattr__(spec, "site_switch_steps", tuple(int(x) for x in steps))
 
 
 @dataclass(frozen=True)
@@ -199,11 +267,46 @@ class AgentSpec:
         policy, fusion = parse_agent_name(name)
         return cls(POLICIES.get(policy)(), FUSIONS.get(fusion)(), **settings)
 
+    def resolved_fp_rate(self, true_fp_rate: float) -> float:
+        """The FP rate the agent assumes for an anonymous report: ``assumed_fp_rate``, or the
+        channel's true rate ``true_fp_rate`` when that is None. The one place this is
+        resolved."""
+        return true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
+
     def resolved_fusion(self, true_fp_rate: float) -> Fusion:
-        """The fusion rule as the agent runs it: assuming ``assumed_fp_rate``, or the channel's
-        true rate ``true_fp_rate`` when that is None. The one place this is resolved."""
-        fp = true_fp_rate if self.assumed_fp_rate is None else self.assumed_fp_rate
-        return self.fusion.assuming_fp_rate(fp)
+        """The fusion rule as the agent runs it on anonymous reports: assuming
+        :meth:`resolved_fp_rate`."""
+        return self.fusion.assuming_fp_rate(self.resolved_fp_rate(true_fp_rate))
+
+    def declared_reporters(self, reporters: tuple[ReporterSpec, ...]) -> dict[str, Reporter]:
+        """The reporters the agent declares, by name, for a channel with ``reporters``: each
+        with ``self.reporter`` (an unset ``GivenFP()``: that reporter's true FP); none when
+        ``self.reporter`` is None or the channel has no reporters (one anonymous source)."""
+        if self.reporter is None:
+            return {}
+        return {
+            r.name: GivenFP(r.fp_rate)
+            if isinstance(self.reporter, GivenFP) and self.reporter.fp_rate is None
+            else self.reporter
+            for r in reporters
+        }
+
+    def keeps_one_gaussian(self, channel: ChannelSpec) -> bool:
+        """Whether every belief of this agent stays one Gaussian facing ``channel``: no
+        reports arrive, or every report is fused by a rule that keeps one Gaussian
+        (:meth:`~oacmab.fusion.Fusion.keeps_one_gaussian`, negative reports included if the
+        channel sends any) with the FP the agent assumes for it: :meth:`resolved_fp_rate` for
+        an anonymous report, the declared reporter's estimate otherwise (a learned FP stays
+        inside (0, 1) as it learns, so its estimate now stands for every later one)."""
+        if not channel.enabled:
+            return True
+        declared = self.declared_reporters(channel.reporters)
+        if declared:
+            rules = [self.fusion.assuming_fp_rate(r.fp_rate_estimate()) for r in declared.values()]
+        else:
+            rules = [self.resolved_fusion(channel.fp_rate)]
+        negative = channel.negative_prob > 0
+        return all(rule.keeps_one_gaussian(negative) for rule in rules)
 
     def make_agent(
         self,
@@ -216,14 +319,6 @@ class AgentSpec:
     ) -> Agent:
         """The online agent this spec describes, for sites with ``contexts`` (K, C);
         ``reporters``: the channel's (declared to the agent unless ``self.reporter`` is None)."""
-        declared = None
-        if self.reporter is not None and reporters:
-            declared = {
-                r.name: GivenFP(r.fp_rate)
-                if isinstance(self.reporter, GivenFP) and self.reporter.fp_rate is None
-                else self.reporter
-                for r in reporters
-            }
         return Agent(
             contexts,
             n_labels,
@@ -235,7 +330,7 @@ class AgentSpec:
             preference=self.preference,
             true_psi=true_psi,
             forgetting=self.forgetting,
-            reporters=declared,
+            reporters=self.declared_reporters(reporters) or None,
         )
 
 
