@@ -60,11 +60,11 @@ def test_the_config_reference_has_every_field() -> None:
 
 
 def test_the_http_reference_has_every_route_and_the_roles_table_matches_the_schema() -> None:
-    from oacmab.service.app import create_app
-
-    schema = create_app(None).openapi()
+    ext = reference_extension()
+    schema = ext.openapi_schema()
     routes = {f"{m.upper()} {p}" for p, ops in schema["paths"].items() for m in ops}
-    text = reference_extension().http_markdown()
+    assert len(routes) >= 9
+    text = ext.http_markdown()
     assert {m[1] for m in re.finditer(r"^### `([A-Z]+ [^`]+)`$", text, flags=re.M)} == routes
     # the hand-written table of roles (the schema does not say who may call a route)
     table = re.findall(r"^\| `([A-Z]+ /[^`]*)` \|", page("reference/http.md"), flags=re.M)

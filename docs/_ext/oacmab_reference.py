@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -192,11 +193,22 @@ def _bodies() -> dict[str, Any]:
     }
 
 
+def openapi_schema() -> dict[str, Any]:
+    """The OpenAPI schema of the mission service's app, served from an empty database."""
+    from oacmab.service.app import create_app
+    from oacmab.service.store import Store
+
+    with tempfile.TemporaryDirectory() as tmp:
+        store = Store(f"sqlite:///{Path(tmp) / 'schema.db'}")
+        try:
+            return create_app(store).openapi()
+        finally:
+            store.close()
+
+
 def http_markdown() -> str:
     """Every route of the mission service's OpenAPI schema (Markdown)."""
-    from oacmab.service.app import create_app
-
-    schema = create_app(None).openapi()  # the schema needs no database
+    schema = openapi_schema()
     bodies = _bodies()
     parts = [
         f"Generated from the OpenAPI {schema['openapi']} schema of "
