@@ -4,7 +4,7 @@ A component (a policy, a fusion rule, a reducer, a scenario or channel spec) is 
 dataclass. Each parameter is declared once, with :func:`param`: its default, its constraint and
 its one-line doc. The constraint is checked when the value is built
 (:meth:`Component.__post_init__`), and every other view of the parameter (the config schema of
-``oacmab run``, ``oacmab run --help``, the README field table, the saved-agent format) is
+``oacmab run``, ``oacmab run --help``, the docs' config reference, the saved-agent format) is
 derived from the same declaration, so nothing is declared twice.
 
 A :class:`Registry` maps a component's short name (``"aif"``, ``"psda"``, ``"runnalls"``) to its

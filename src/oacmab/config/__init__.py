@@ -3,7 +3,7 @@
 :mod:`~oacmab.config.schema` holds the models (generated from the components' parameter
 declarations), :func:`load_config` and :func:`config_hash`; :mod:`~oacmab.config.messages`
 turns validation errors into one line naming the field; :mod:`~oacmab.config.docs` generates
-the README field table and ``oacmab run --help`` from the same models.
+the docs' config reference and ``oacmab run --help`` from the same models.
 """
 
 from ..errors import ConfigError

@@ -1,7 +1,7 @@
 """The experiments of the paper's Sec. IV as data: sweep configs and single-run studies.
 
 Defaults are the paper's settings (runs, horizon, (K, C, F), FP rates); where the paper is
-silent the choices of ``docs/math.md``, 'Where the paper is silent', apply (see the README).
+silent the choices of ``docs/math.md``, 'Where the paper is silent', apply.
 """
 
 from __future__ import annotations

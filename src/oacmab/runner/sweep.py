@@ -65,7 +65,7 @@ LOCK = ".oacmab.lock"
 FORMAT_VERSION = 2
 SEEDING = "SeedSequence(root_seed, spawn_key=(seed_index, run_index))"
 #: Whether a resuming sweep computes the SHA-256 of every finished run (else footer, schema,
-#: row counts and sizes only). Measured: about 0.1 ms per run of T = 100 (see the README).
+#: row counts and sizes only). Measured: about 0.1 ms per run of T = 100 (docs/scaling.md).
 RESUME_CHECKSUM = True
 
 

@@ -1,4 +1,4 @@
-"""The HTTP API and the web page (FastAPI). The contract is public; see the README.
+"""The HTTP API and the web page (FastAPI). The contract is public: docs/reference/http.md.
 
 Errors are JSON ``{"detail": "...", "field": "..."}`` (``field`` names the offending body
 field, header or parameter when there is one). Nothing is stored for a request that fails.
