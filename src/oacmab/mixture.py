@@ -193,3 +193,145 @@ def check_mixture(mixture: Any, name: str = "mixture") -> GaussianMixture:
     if not isinstance(mixture, GaussianMixture):
         raise TypeError(f"{name} must be a GaussianMixture, got {type(mixture).__name__}")
     return mixture
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class MixtureBatch:
+    r"""Many Gaussian-mixture beliefs as one padded array value (the agents' batch form).
+
+    A leading batch shape ``B`` (the simulator's ``(R, K)``: runs, sites) and a mixand axis
+    ``M``, the largest mixand count held; a belief of ``n < M`` mixands has ``M - n`` pads of
+    weight 0 after its mixands, copies of its mixand 0 (so every covariance stays SPD).
+
+    Attributes
+    ----------
+    weights : array (*B, M)
+        Mixand weights, 0 on the pads.
+    means : array (*B, M, d)
+    covs : array (*B, M, d, d)
+    n_mix : int array (*B,)
+        Mixands of each belief (``>= 1``).
+
+    The arrays are owned by the batch and updated in place by :meth:`put` (the batch steps of
+    :mod:`oacmab.batch` donate their input state, as JAX donates buffers); :meth:`mixture`
+    returns copies.
+    """
+
+    weights: FloatArray
+    means: FloatArray
+    covs: FloatArray
+    n_mix: np.ndarray
+
+    @classmethod
+    def of(cls, mixtures: Sequence[Any]) -> MixtureBatch:
+        """A batch of nested sequences of mixtures (e.g. R runs of K sites): shape ``B`` is the
+        nesting's; every mixture must have the same dimension d."""
+        arr = np.empty(_nested_shape(mixtures), dtype=object)
+        flat = arr.reshape(-1)
+        for i, mix in enumerate(_flatten(mixtures)):
+            flat[i] = check_mixture(mix, "mixtures[]")
+        if flat.size == 0:
+            raise ValueError("a MixtureBatch needs at least one mixture")
+        dims = {m.dim for m in flat}
+        if len(dims) != 1:
+            raise ValueError(f"mixtures must all have the same dimension d, got {sorted(dims)}")
+        d = dims.pop()
+        n_mix = np.array([m.n_components for m in flat], dtype=np.int64)
+        m_max = int(n_mix.max())
+        batch = cls(
+            np.zeros((flat.size, m_max)),
+            np.empty((flat.size, m_max, d)),
+            np.empty((flat.size, m_max, d, d)),
+            np.zeros(flat.size, dtype=np.int64),
+        )
+        batch = batch.put_mixtures((np.arange(flat.size),), list(flat))
+        shape = arr.shape
+        return cls(
+            batch.weights.reshape(*shape, m_max),
+            batch.means.reshape(*shape, m_max, d),
+            batch.covs.reshape(*shape, m_max, d, d),
+            batch.n_mix.reshape(shape),
+        )
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The batch shape ``B``."""
+        return tuple(self.n_mix.shape)
+
+    @property
+    def dim(self) -> int:
+        return int(self.means.shape[-1])
+
+    @property
+    def max_components(self) -> int:
+        """M, the mixand axis' length."""
+        return int(self.weights.shape[-1])
+
+    def mixture(self, index: Any) -> GaussianMixture:
+        """The belief at ``index`` (a tuple into ``B``), as a new :class:`GaussianMixture`."""
+        n = int(self.n_mix[index])
+        return GaussianMixture.unchecked(
+            self.weights[index][:n].copy(),
+            self.means[index][:n].copy(),
+            self.covs[index][:n].copy(),
+        )
+
+    def row(self, r: int) -> tuple[GaussianMixture, ...]:
+        """The beliefs ``(r, 0), (r, 1), ...`` of a 2-d batch (run r's K sites), as copies."""
+        return tuple(self.mixture((r, k)) for k in range(self.shape[1]))
+
+    def put(
+        self, index: tuple[Any, ...], weights: FloatArray, means: FloatArray, covs: FloatArray
+    ) -> MixtureBatch:
+        """Write g beliefs of m mixands each, weights (g, m), means (g, m, d), covs
+        (g, m, d, d), at ``index`` (a tuple of g-arrays into ``B``, distinct), in place; M
+        grows when m exceeds it. Returns the batch (a new value when M grew)."""
+        m = weights.shape[1]
+        out = self._grown(m) if m > self.max_components else self
+        at: tuple[Any, ...] = tuple(np.asarray(ix) for ix in index)
+        head: Any = (*at, slice(None, m))
+        pads: Any = (*at, slice(m, None))
+        out.weights[head], out.weights[pads] = weights, 0.0
+        out.means[head], out.means[pads] = means, means[:, :1]
+        out.covs[head], out.covs[pads] = covs, covs[:, :1]
+        out.n_mix[at] = m
+        return out
+
+    def put_mixtures(
+        self, index: tuple[Any, ...], mixtures: Sequence[GaussianMixture]
+    ) -> MixtureBatch:
+        """:meth:`put` of ``mixtures[i]`` at ``index[i]``, mixtures of any sizes."""
+        out = self
+        for i, mix in enumerate(mixtures):
+            at = tuple(np.asarray(ix)[i : i + 1] for ix in index)
+            out = out.put(at, mix.weights[None], mix.means[None], mix.covs[None])
+        return out
+
+    def _grown(self, m_new: int) -> MixtureBatch:
+        """A copy with M = ``m_new`` (the new pads copies of each belief's mixand 0)."""
+        m = self.max_components
+        pad = m_new - m
+        return MixtureBatch(
+            np.concatenate([self.weights, np.zeros((*self.shape, pad))], axis=-1),
+            np.concatenate([self.means, np.repeat(self.means[..., :1, :], pad, axis=-2)], axis=-2),
+            np.concatenate([self.covs, np.repeat(self.covs[..., :1, :, :], pad, axis=-3)], axis=-3),
+            self.n_mix.copy(),
+        )
+
+    def copy(self) -> MixtureBatch:
+        return MixtureBatch(
+            self.weights.copy(), self.means.copy(), self.covs.copy(), self.n_mix.copy()
+        )
+
+
+def _nested_shape(items: Any) -> tuple[int, ...]:
+    if isinstance(items, GaussianMixture):
+        return ()
+    seq = list(items)
+    return (len(seq), *(_nested_shape(seq[0]) if seq else ()))
+
+
+def _flatten(items: Any) -> list[Any]:
+    if isinstance(items, GaussianMixture):
+        return [items]
+    return [m for item in items for m in _flatten(item)]

@@ -1,7 +1,6 @@
 """The online agent that a mission loop embeds, and its prior and preference settings."""
 
+from ..batch import Forgetting, IsotropicPrior, Preference
 from .agent import FORMAT, Agent
-from .forgetting import Forgetting
-from .settings import IsotropicPrior, Preference
 
 __all__ = ["FORMAT", "Agent", "Forgetting", "IsotropicPrior", "Preference"]

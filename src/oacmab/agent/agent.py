@@ -15,6 +15,7 @@ mixtures; the agent only swaps its references.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -27,7 +28,7 @@ import numpy as np
 
 from .._validate import as_float_array, check_int, check_labels
 from ..atomic import atomic_write
-from ..errors import ConvergenceError
+from ..batch import AgentModel, AgentState, Forgetting, IsotropicPrior, Preference, steps
 from ..fusion import (
     FUSIONS,
     PSDA,
@@ -35,16 +36,13 @@ from ..fusion import (
     Fusion,
     FusionInfo,
     GivenFP,
-    NaiveFusion,
     Reporter,
     check_negative_labels,
 )
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, MixtureBatch
 from ..policy import POLICIES, ActiveInference, Decision, DecisionView, Oracle, Policy
 from ..reduction import REDUCERS, Reducer, Runnalls
 from ..update.domain import check_domain
-from .forgetting import Forgetting
-from .settings import IsotropicPrior, Preference
 
 #: The current agent file format; files of format 1 load too.
 FORMAT = "oacmab-agent/2"
@@ -82,7 +80,7 @@ class Agent:
         assumes that reporter's FP. None: one anonymous source with the fusion rule's FP.
     forgetting : Forgetting, default Forgetting() (none)
         Exponential forgetting of every site's belief toward the prior after each step
-        (:mod:`oacmab.agent.forgetting`; for sites that may change). With an explicit mixture
+        (:mod:`oacmab.batch.forgetting`; for sites that may change). With an explicit mixture
         prior it forgets toward ``IsotropicPrior()``.
 
     Notes
@@ -112,46 +110,143 @@ class Agent:
         n_sites, n_ctx = ctx.shape
         if n_sites < 1 or n_ctx < 1:
             raise ValueError(f"contexts must have shape (K, C) with K, C >= 1, got {ctx.shape}")
-        self.n_labels = check_int(n_labels, "n_labels", minimum=2)
-        self.preferred_label = int(check_labels(preferred_label, self.n_labels, "preferred_label"))
-        self.policy: Policy = _component(policy, ActiveInference(), Policy, "policy", POLICIES)
-        self.fusion: Fusion = _component(fusion, PSDA(), Fusion, "fusion", FUSIONS)
-        self.reducer: Reducer = _component(reducer, Runnalls(), Reducer, "reducer", REDUCERS)
-        self.preference_settings: Preference = _component(
-            preference, Preference(), Preference, "preference", None
+        n_labels = check_int(n_labels, "n_labels", minimum=2)
+        label = int(check_labels(preferred_label, n_labels, "preferred_label"))
+        settings = _component(preference, Preference(), Preference, "preference", None)
+        settings.vector(n_labels, label)  # a ValueError if epsilon >= 1/F
+        #: What this agent's steps run with (:class:`~oacmab.batch.AgentModel`).
+        self.model = AgentModel(
+            n_labels=n_labels,
+            policy=_component(policy, ActiveInference(), Policy, "policy", POLICIES),
+            fusion=_component(fusion, PSDA(), Fusion, "fusion", FUSIONS),
+            reducer=_component(reducer, Runnalls(), Reducer, "reducer", REDUCERS),
+            prior=prior if isinstance(prior, IsotropicPrior) else IsotropicPrior(),
+            preference=settings,
+            forgetting=_component(forgetting, Forgetting(), Forgetting, "forgetting", None),
         )
-        self.preference = self.preference_settings.vector(self.n_labels, self.preferred_label)
-        self.forgetting: Forgetting = _component(
-            forgetting, Forgetting(), Forgetting, "forgetting", None
-        )
-        self.prior_settings = prior if isinstance(prior, IsotropicPrior) else IsotropicPrior()
-        self.contexts = ctx
-        self.contexts.setflags(write=False)
-        dim = n_ctx * self.n_labels
-        self.beliefs: tuple[GaussianMixture, ...] = _check_prior(prior, n_sites, dim)
-        distinct = {id(b): b for b in self.beliefs}.values()  # one prior is often shared by all
+        dim = n_ctx * n_labels
+        beliefs = _check_prior(prior, n_sites, dim)
+        distinct = {id(b): b for b in beliefs}.values()  # one prior is often shared by all
         check_domain(np.concatenate([b.covs for b in distinct]), ctx, "prior")
-        self.counts = np.zeros(n_sites)
-        self.successes = np.zeros(n_sites)
-        self.label_counts = np.zeros((n_sites, self.n_labels))
-        self.label_trials = np.zeros((n_sites, self.n_labels))
-        self.n_steps = 0
-        self.true_psi = None if true_psi is None else as_float_array(true_psi, "true_psi", 1)
-        if self.true_psi is not None and self.true_psi.shape != (n_sites,):
-            raise ValueError(
-                f"true_psi must have shape (K,) = ({n_sites},), got {self.true_psi.shape}"
-            )
-        if isinstance(self.policy, Oracle) and self.true_psi is None:
+        psi = None if true_psi is None else as_float_array(true_psi, "true_psi", 1)
+        if psi is not None and psi.shape != (n_sites,):
+            raise ValueError(f"true_psi must have shape (K,) = ({n_sites},), got {psi.shape}")
+        if isinstance(self.model.policy, Oracle) and psi is None:
             raise ValueError("the oracle policy needs true_psi (simulations only)")
-        #: The declared reporters by name, each with its current reliability (empty: one
-        #: anonymous source). Learned reporters are replaced by their updated values.
-        self.reporters: dict[str, Reporter] = _check_reporters(reporters)
+        #: The one-run :class:`~oacmab.batch.AgentState` the steps advance.
+        self.state = AgentState.initial(
+            self.model,
+            ctx[None],
+            [beliefs],
+            [label],
+            [_check_reporters(reporters)],
+            None if psi is None else psi[None],
+        )
+        self._beliefs: tuple[GaussianMixture, ...] | None = beliefs
 
-    # ----------------------------------------------------------------------------- loop
+    # ------------------------------------------------------------------------ the state
+    def _set_state(self, state: AgentState, beliefs_changed: bool = True) -> None:
+        self.state = state
+        if beliefs_changed:
+            self._beliefs = None
+
     @property
     def n_sites(self) -> int:
-        return len(self.beliefs)
+        return self.state.n_sites
 
+    @property
+    def n_labels(self) -> int:
+        return self.model.n_labels
+
+    @property
+    def contexts(self) -> np.ndarray:
+        """(K, C), read-only."""
+        ctx: np.ndarray = self.state.contexts[0]
+        ctx.setflags(write=False)
+        return ctx
+
+    @property
+    def beliefs(self) -> tuple[GaussianMixture, ...]:
+        """The K site beliefs (new immutable mixtures after every update)."""
+        if self._beliefs is None:
+            self._beliefs = self.state.beliefs.row(0)
+        return self._beliefs
+
+    @beliefs.setter
+    def beliefs(self, value: Sequence[GaussianMixture]) -> None:
+        mixtures = list(value)
+        if len(mixtures) != self.n_sites:
+            raise ValueError(f"beliefs must be K = {self.n_sites} mixtures")
+        batch = MixtureBatch.of([mixtures])
+        self._set_state(self.state.replace(beliefs=batch))
+        self._beliefs = tuple(mixtures)
+
+    def _tally(name: str, doc: str) -> Any:  # type: ignore[misc]  # a property factory
+        def get(self: Agent) -> np.ndarray:
+            return np.asarray(getattr(self.state, name)[0])
+
+        def put(self: Agent, value: Any) -> None:
+            arr = np.array(value, dtype=np.float64)[None]
+            self._set_state(self.state.replace(**{name: arr}), beliefs_changed=False)
+
+        return property(get, put, doc=doc)
+
+    counts = _tally("counts", "(K,) observations of each site (readings and fused reports).")
+    successes = _tally("successes", "(K,) how many of those showed the preferred label.")
+    label_counts = _tally("label_counts", "(K, F) weight of the observations showing f.")
+    label_trials = _tally("label_trials", "(K, F) weight of those telling whether f shows.")
+    preference = _tally("preference", "(F,) p_ev(o) in force.")
+    del _tally
+
+    @property
+    def n_steps(self) -> int:
+        """Readings so far."""
+        return int(self.state.n_steps[0])
+
+    @n_steps.setter
+    def n_steps(self, value: int) -> None:
+        self._set_state(
+            self.state.replace(n_steps=np.array([value], dtype=np.int64)), beliefs_changed=False
+        )
+
+    @property
+    def preferred_label(self) -> int:
+        return int(self.state.preferred_label[0])
+
+    @property
+    def reporters(self) -> dict[str, Reporter]:
+        """The declared reporters by name, each with its current reliability (empty: one
+        anonymous source). Learned reporters are replaced by their updated values."""
+        return self.state.reporters[0]
+
+    @property
+    def true_psi(self) -> np.ndarray | None:
+        """(K,) the true psi (simulations only), or None."""
+        return None if self.state.true_psi is None else self.state.true_psi[0]
+
+    @true_psi.setter
+    def true_psi(self, value: Any) -> None:
+        psi = None if value is None else np.asarray(value, dtype=np.float64)[None]
+        self.state = self.state.replace(true_psi=psi)
+
+    def _component_property(field: str) -> Any:  # type: ignore[misc]  # a property factory
+        def get(self: Agent) -> Any:
+            return getattr(self.model, field)
+
+        def put(self: Agent, value: Any) -> None:
+            self.model = dataclasses.replace(self.model, **{field: value})
+
+        return property(get, put)
+
+    policy = _component_property("policy")
+    fusion = _component_property("fusion")
+    reducer = _component_property("reducer")
+    forgetting = _component_property("forgetting")
+    preference_settings = _component_property("preference")
+    prior_settings = _component_property("prior")
+    del _component_property
+
+    # ----------------------------------------------------------------------------- loop
     def view(self) -> DecisionView:
         """The read-only view a policy decides from."""
         return DecisionView(
@@ -169,7 +264,8 @@ class Agent:
         """The site to visit next and the policy's scores of every site (why it was chosen)."""
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        return self.policy.decide(rng, self.view())
+        sites, scores = steps.decide(self.model, self.state, [rng])
+        return self.model.policy._decision(int(sites[0]), scores[0])
 
     def select(self, rng: np.random.Generator) -> int:
         """The site to visit next, in ``0..K-1`` (``decide(rng).site``)."""
@@ -181,29 +277,16 @@ class Agent:
             raise ValueError(f"site must be in 0..{self.n_sites - 1}, got {k}")
         return k, int(check_labels(label, self.n_labels))
 
-    def _replace(self, k: int, belief: GaussianMixture) -> None:
-        """Put site k's new belief in place, reduced; refuse (keeping the old belief) one that
-        is not finite or not SPD, so that the agent never holds a belief it cannot decide on."""
-        belief = self.reducer.reduce(belief)
-        _check_usable(belief, k)
-        beliefs = list(self.beliefs)
-        beliefs[k] = belief
-        self.beliefs = tuple(beliefs)
-
     def observe(self, site: int, label: int) -> FusionInfo:
-        """Fuse the robot's own reading ``label`` of ``site`` by Bayes' rule (Laplace)."""
+        """Fuse the robot's own reading ``label`` of ``site`` by Bayes' rule (Laplace); then
+        forget (:attr:`forgetting`). A belief that is not finite or not SPD is refused
+        (``ConvergenceError``), the agent unchanged."""
         k, f = self._site_label(site, label)
-        belief, info = NaiveFusion().update(self.beliefs[k], self.contexts[k], f)
-        self._replace(k, belief)
-        self.counts[k] += 1.0
-        self.successes[k] += float(f == self.preferred_label)
-        self.label_counts[k, f] += 1.0
-        self.label_trials[k] += 1.0
-        self.n_steps += 1
-        if self.forgetting.active:
-            prior = self.prior_settings
-            self.beliefs = tuple(self.forgetting.apply(b, prior) for b in self.beliefs)
-        return info
+        state, infos = steps.observe(
+            self.model, self.state, np.array([k]), np.array([f], dtype=np.int64)
+        )
+        self._set_state(state)
+        return infos[0]
 
     def report(
         self, site: int, label: Any, reporter: str | None = None, negative: bool = False
@@ -222,29 +305,23 @@ class Agent:
         a negative report counts ``info.weight`` of a failure if it names the preferred label
         and nothing otherwise (it does not say which other label the site shows).
         """
-        fusion, name = self._fusion_for(reporter)
+        name = self._reporter(reporter)
+        said: int | tuple[int, ...]
         if negative:
             k, _ = self._site_label(site, 0)
-            named = check_negative_labels(label, self.n_labels)
-            belief, info = fusion.update(self.beliefs[k], self.contexts[k], named, negative=True)
+            said = check_negative_labels(label, self.n_labels)
         else:
-            k, f = self._site_label(site, label)
-            belief, info = fusion.update(self.beliefs[k], self.contexts[k], f)
-        if belief is not self.beliefs[k]:
-            self._replace(k, belief)
-        if name is not None:
-            self.reporters[name] = self.reporters[name].learn(info.gamma1)
-        if not negative:
-            self.counts[k] += info.weight
-            self.successes[k] += info.weight * float(f == self.preferred_label)
-        elif self.preferred_label in named:
-            self.counts[k] += info.weight
-        if negative:
-            self.label_trials[k, np.unique(np.asarray(named, dtype=np.int64))] += info.weight
-        else:
-            self.label_counts[k, f] += info.weight
-            self.label_trials[k] += info.weight
-        return info
+            k, said = self._site_label(site, label)
+        reports = steps.Reports(
+            runs=np.zeros(1, dtype=np.int64),
+            sites=np.array([k], dtype=np.int64),
+            labels=[said],
+            negative=np.array([bool(negative)]),
+            reporters=None if name is None else [name],
+        )
+        state, infos = steps.fuse(self.model, self.state, reports)
+        self._set_state(state, beliefs_changed=self.fusion.fuses)
+        return infos[0]
 
     def set_preference(self, preference: Any) -> None:
         """Change what the scientists want: a label :math:`f_p` (the preference vector becomes
@@ -255,33 +332,29 @@ class Agent:
         label counts of the new :math:`f_p` (``label_trials``, ``label_counts``).
         """
         arr = np.asarray(preference)
+        value: Any
         if arr.ndim == 0:
-            label = int(check_labels(preference, self.n_labels, "preference"))
-            vector = self.preference_settings.vector(self.n_labels, label)
+            value = int(check_labels(preference, self.n_labels, "preference"))
         else:
-            vector = _preference_vector(arr, self.n_labels)
-            label = int(np.argmax(vector))
-        self.preferred_label = label
-        self.preference = vector
-        self.counts = self.label_trials[:, label].copy()
-        self.successes = self.label_counts[:, label].copy()
+            value = _preference_vector(arr, self.n_labels)
+        state = steps.set_preference(self.model, self.state, np.zeros(1, dtype=np.int64), [value])
+        self._set_state(state, beliefs_changed=False)
 
-    def _fusion_for(self, reporter: str | None) -> tuple[Fusion, str | None]:
-        """The fusion rule for a report of ``reporter`` (with its FP) and its checked name."""
+    def _reporter(self, reporter: str | None) -> str | None:
+        """The checked name of a report's reporter (None: the anonymous source)."""
         if not self.reporters:
             if reporter is not None:
                 raise ValueError(
                     f"reporter = {reporter!r}: this agent declares no reporters (pass "
                     "reporters={name: GivenFP(...) or LearnedFP(...)} to Agent)"
                 )
-            return self.fusion, None
+            return None
         if not isinstance(reporter, str) or reporter not in self.reporters:
             raise ValueError(
                 f"reporter = {reporter!r}: not a declared reporter; declared: "
                 + ", ".join(repr(n) for n in self.reporters)
             )
-        fp = self.reporters[reporter].fp_rate_estimate()
-        return self.fusion.assuming_fp_rate(fp), reporter
+        return reporter
 
     def reporter_fp_rates(self) -> dict[str, float]:
         """The FP rate PSDA assumes for each declared reporter's next report."""
@@ -438,18 +511,6 @@ def _preference_vector(value: Any, n_labels: int) -> np.ndarray:
         raise ValueError(f"preference must have one largest entry (f_p), got {value!r}")
     vec.setflags(write=False)
     return vec
-
-
-def _check_usable(belief: GaussianMixture, site: int) -> None:
-    if not (np.all(np.isfinite(belief.weights)) and np.all(np.isfinite(belief.means))):
-        raise ConvergenceError(f"the update of site {site} gave a non-finite belief; refused")
-    try:
-        np.linalg.cholesky(belief.covs)
-    except np.linalg.LinAlgError:
-        raise ConvergenceError(
-            f"the update of site {site} gave a covariance that is not positive definite; "
-            "refused (the belief is kept as it was)"
-        ) from None
 
 
 def _check_prior(prior: Any, n_sites: int, dim: int) -> tuple[GaussianMixture, ...]:

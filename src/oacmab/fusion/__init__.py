@@ -6,7 +6,7 @@ functions (:func:`naive_update`, :func:`psda_update`; for negative reports
 (:data:`REPORTERS`: :class:`GivenFP`, :class:`LearnedFP`).
 """
 
-from ._common import solve_checked
+from ._common import Fused, report_labels, scatter, solve_checked
 from .naive import naive_posterior, naive_update
 from .negative import (
     check_negative_labels,
@@ -23,6 +23,7 @@ __all__ = [
     "FUSIONS",
     "PSDA",
     "REPORTERS",
+    "Fused",
     "Fusion",
     "FusionInfo",
     "GivenFP",
@@ -40,5 +41,7 @@ __all__ = [
     "psda_negative_update",
     "psda_posterior",
     "psda_update",
+    "report_labels",
+    "scatter",
     "solve_checked",
 ]

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .._validate import FloatArray, as_float_array, check_labels, n_labels_of
+from .._numeric import logsumexp
+from .._validate import FloatArray, IntArray, as_float_array, check_labels, n_labels_of
 from ..errors import ConvergenceError, ConvergenceWarning
 from ..mixture import GaussianMixture, check_mixture
 from ..update import LaplaceResult, LaplaceStatus, laplace_batch
@@ -23,7 +25,7 @@ def check_context(x: Any, dim: int) -> tuple[FloatArray, int]:
 def solve_checked(
     means: FloatArray, covs: FloatArray, x: FloatArray, labels: Any, n_labels: int
 ) -> LaplaceResult:
-    """:func:`~oacmab.update.laplace_batch` for the fusion rules (and the lockstep simulator),
+    """:func:`~oacmab.update.laplace_batch` for the fusion rules (and the batch steps),
     refusing what could be silently wrong: ``ValueError`` outside the numerical domain
     (docs/math.md 'The numerical domain') and :class:`~oacmab.errors.ConvergenceError` when a
     solve did not converge. Either way nothing is changed (the caller keeps its belief).
@@ -47,16 +49,79 @@ def solve_checked(
     return res
 
 
-def mixand_posteriors(
-    mixture: GaussianMixture, x: FloatArray, label: int, n_labels: int
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Laplace update of every mixand by one label (:func:`solve_checked`).
+@dataclass(frozen=True)
+class Fused:
+    r"""What a fusion rule made of n reports (one per belief), before pruning and reduction.
 
-    Returns post_means (M, d), post_covs (M, d, d), log_evidence (M,) = ``log C_u``.
+    Attributes
+    ----------
+    weights : (n, M')
+        The posterior mixands' weights (some may be exactly 0: pruned afterwards).
+    means : (n, M', d)
+    covs : (n, M', d, d)
+    log_evidence : (n,)
+        :math:`\log p(o \mid \text{belief})` under the rule's likelihood.
+    gamma : (n, 2) or None
+        PSDA's :math:`[\gamma_0, \gamma_1]`; None for the rules without association
+        probabilities.
+    weight : (n,)
+        How much of an observation each report counts as (:class:`~oacmab.fusion.FusionInfo`).
     """
-    labels = np.full(mixture.n_components, label, dtype=np.int64)
-    res = solve_checked(np.asarray(mixture.means), np.asarray(mixture.covs), x, labels, n_labels)
-    return res.mean, res.cov, res.log_evidence
+
+    weights: FloatArray
+    means: FloatArray
+    covs: FloatArray
+    log_evidence: FloatArray
+    gamma: FloatArray | None
+    weight: FloatArray
+
+
+def scatter(
+    means: FloatArray, covs: FloatArray, labels: IntArray
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """The Laplace problems of n reports on beliefs of M mixands: every mixand by each of the
+    G labels of its report (one for a positive report, the labels not named for a negative
+    one), mixand-major. means (n, M, d), covs (n, M, d, d), labels (n, G); returns row means
+    (n M G, d), covs (n M G, d, d) and labels (n M G,)."""
+    n, m, d = means.shape
+    g = labels.shape[1]
+    row_means = np.repeat(means, g, axis=1).reshape(n * m * g, d)
+    row_covs = np.repeat(covs, g, axis=1).reshape(n * m * g, d, d)
+    return row_means, row_covs, np.tile(labels, (1, m)).reshape(-1)
+
+
+def report_labels(label: int | tuple[int, ...], negative: bool, n_labels: int) -> IntArray:
+    """The labels whose Laplace posteriors a report needs, (G,): ``[f]`` for a positive report
+    of f, the labels not named (ascending) for a negative report naming ``label``."""
+    if not negative:
+        return np.array([label], dtype=np.int64)
+    named = (label,) if isinstance(label, int) else label
+    return np.array([g for g in range(n_labels) if g not in named], dtype=np.int64)
+
+
+def solve_one(
+    mixture: GaussianMixture, x: FloatArray, labels: IntArray, n_labels: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The posteriors of one report (labels (G,), :func:`report_labels`) on ``mixture``: means
+    (1, M G, d), covs (1, M G, d, d) and log evidences (1, M G), mixand-major."""
+    means, covs, rows = scatter(
+        np.asarray(mixture.means)[None], np.asarray(mixture.covs)[None], labels[None]
+    )
+    res = solve_checked(means, covs, x, rows, n_labels)
+    return res.mean[None], res.cov[None], res.log_evidence[None]
+
+
+def first_belief(fused: Fused) -> GaussianMixture:
+    """The first belief of ``fused``, without its mixands of weight exactly 0."""
+    return GaussianMixture.unchecked(fused.weights[0], fused.means[0], fused.covs[0]).prune()
+
+
+def posterior_weights(log_w: FloatArray, log_c: FloatArray) -> tuple[FloatArray, FloatArray]:
+    r"""Bayes' rule on mixands: ``log_w`` (n, P) prior log weights of the rows, ``log_c`` (n, P)
+    their log evidences; returns the posterior weights (n, P) and :math:`\log\Lambda` (n,)."""
+    log_wc = log_w + log_c
+    log_lambda = np.asarray(logsumexp(log_wc, axis=-1))
+    return np.exp(log_wc - log_lambda[:, None]), log_lambda
 
 
 def validated(mixture: Any, x: Any, label: Any) -> tuple[GaussianMixture, FloatArray, int, int]:

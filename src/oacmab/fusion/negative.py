@@ -24,16 +24,15 @@ Both sum to 1 over the sets of size ``s``, so :math:`\gamma_0 \propto FP / \bino
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from .._numeric import logsumexp
 from .._validate import FloatArray, check_labels, check_probability
 from ..mixture import GaussianMixture, check_mixture
-from ._common import check_context, solve_checked
+from ._common import check_context, first_belief, report_labels, solve_one
+from .naive import naive_combine
+from .psda import psda_combine
 
 __all__ = [
     "check_negative_labels",
@@ -72,25 +71,6 @@ def _validated(
     return mix, ctx, check_negative_labels(label, n_labels), n_labels
 
 
-def _scatter(
-    mix: GaussianMixture, ctx: FloatArray, named: Sequence[int], n_labels: int
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Every mixand updated by every label not named, in one Laplace batch.
-
-    Returns means (M G, d), covs (M G, d, d) and ``log w_u + log C_{u,g}`` (M G,), mixand-major
-    (rows ``u G .. u G + G - 1`` are mixand u), with G = F - |S| the labels not named.
-    """
-    others = np.array([g for g in range(n_labels) if g not in named], dtype=np.int64)
-    n_other = others.shape[0]
-    means = np.repeat(np.asarray(mix.means), n_other, axis=0)
-    covs = np.repeat(np.asarray(mix.covs), n_other, axis=0)
-    labels = np.tile(others, mix.n_components)
-    res = solve_checked(means, covs, ctx, labels, n_labels)
-    with np.errstate(divide="ignore"):
-        log_w = np.repeat(np.log(mix.weights), n_other)
-    return res.mean, res.cov, log_w + res.log_evidence
-
-
 def negative_update(mixture: GaussianMixture, x: Any, label: Any) -> GaussianMixture:
     r"""Posterior mixture after a correct negative report "the site of context ``x`` does not
     show ``label``": :math:`p(\theta \mid o \ne f) \propto (1 - \mathrm{softmax}_f(\Theta^T x))
@@ -112,10 +92,9 @@ def negative_posterior(
     \log\sum_u w_u \sum_{g \notin S}\mathcal{C}_{u,g}` (Laplace's estimate of
     :math:`\log E[1 - \sum_{f \in S}\mathrm{softmax}_f]`)."""
     mix, ctx, named, n_labels = _validated(mixture, x, label)
-    means, covs, log_wc = _scatter(mix, ctx, named, n_labels)
-    log_lambda = float(logsumexp(log_wc))
-    weights = np.exp(log_wc - log_lambda)
-    return GaussianMixture.unchecked(weights, means, covs).prune(), log_lambda
+    post = solve_one(mix, ctx, report_labels(named, True, n_labels), n_labels)
+    fused = naive_combine(mix.weights[None], *post)
+    return first_belief(fused), float(fused.log_evidence[0])
 
 
 def psda_negative_update(
@@ -141,25 +120,15 @@ def psda_negative_posterior(
     :math:`\log\big(FP/\binom{F}{s} + (1-FP)\Lambda^-/\binom{F-1}{s}\big)`, ``s = |S|``."""
     mix, ctx, named, n_labels = _validated(mixture, x, label)
     fp = check_probability(fp_rate, "fp_rate")
-    means, covs, log_wc = _scatter(mix, ctx, named, n_labels)
-    log_lambda = float(logsumexp(log_wc))
-    s = len(named)
-    with np.errstate(divide="ignore"):
-        log_g = np.array(
-            [
-                np.log(fp) - math.log(math.comb(n_labels, s)),
-                np.log1p(-fp) + log_lambda - math.log(math.comb(n_labels - 1, s)),
-            ]
-        )
-    log_evidence = float(logsumexp(log_g))
-    gamma = np.exp(log_g - log_evidence)
-    w_post = np.exp(log_wc - log_lambda)
-    weights = np.concatenate([gamma[0] * mix.weights, gamma[1] * w_post])
-    weights = weights / weights.sum()
-    return (
-        GaussianMixture.unchecked(
-            weights, np.concatenate([mix.means, means]), np.concatenate([mix.covs, covs])
-        ).prune(),
-        gamma,
-        log_evidence,
+    post = solve_one(mix, ctx, report_labels(named, True, n_labels), n_labels)
+    fused = psda_combine(
+        mix.weights[None],
+        mix.means[None],
+        mix.covs[None],
+        *post,
+        np.array([fp]),
+        n_labels,
+        len(named),
     )
+    assert fused.gamma is not None
+    return first_belief(fused), fused.gamma[0], float(fused.log_evidence[0])

@@ -12,13 +12,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
+import numpy as np
+
+from .._validate import FloatArray
 from ..component import Component, Registry, param
 from ..mixture import GaussianMixture
-from .naive import naive_posterior
+from ._common import Fused
+from .naive import naive_combine, naive_posterior
 from .negative import negative_posterior, psda_negative_posterior
-from .psda import psda_posterior
+from .psda import psda_combine, psda_posterior
 
 #: Fusion rules by short name, in the order none, naive, psda.
 FUSIONS: Registry[type[Fusion]] = Registry("fusion")
@@ -48,7 +52,32 @@ class FusionInfo:
 
 
 class Fusion(Component):
-    """Base of the fusion rules."""
+    """Base of the fusion rules.
+
+    A rule fuses one report at a time (:meth:`update`) or n reports on n beliefs at once
+    (:meth:`combine`, what the batch steps of :mod:`oacmab.batch` call after one Laplace
+    solve for all of them); :meth:`update` is :meth:`combine` of one report."""
+
+    #: Whether reports change beliefs at all (False: no Laplace solves are needed).
+    fuses: ClassVar[bool] = True
+
+    def combine(
+        self,
+        weights: FloatArray,
+        means: FloatArray,
+        covs: FloatArray,
+        post: tuple[FloatArray, FloatArray, FloatArray],
+        fp_rates: FloatArray | None,
+        n_labels: int,
+        n_named: int | None,
+    ) -> Fused:
+        """The posteriors of n beliefs of M mixands (weights (n, M), means (n, M, d), covs
+        (n, M, d, d)), each after one report, from the Laplace posteriors ``post`` of their
+        rows (means (n, M G, d), covs (n, M G, d, d), log evidences (n, M G);
+        :func:`~oacmab.fusion._common.scatter`). ``fp_rates`` (n,): the FP assumed for each
+        report (None: the rule's own); ``n_named``: None for positive reports, else the number
+        of labels each negative report names."""
+        raise NotImplementedError
 
     def assuming_fp_rate(self, fp_rate: float) -> Fusion:
         """This rule with the assumed report FP rate ``fp_rate`` (rules that assume none
@@ -74,6 +103,8 @@ class Fusion(Component):
 class NoFusion(Fusion):
     """Reports are ignored: the belief is returned unchanged."""
 
+    fuses = False
+
     def keeps_one_gaussian(self) -> bool:
         return True
 
@@ -90,6 +121,18 @@ class NaiveFusion(Fusion):
 
     def keeps_one_gaussian(self) -> bool:
         return True
+
+    def combine(
+        self,
+        weights: FloatArray,
+        means: FloatArray,
+        covs: FloatArray,
+        post: tuple[FloatArray, FloatArray, FloatArray],
+        fp_rates: FloatArray | None,
+        n_labels: int,
+        n_named: int | None,
+    ) -> Fused:
+        return naive_combine(weights, *post)
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False
@@ -124,6 +167,19 @@ class PSDA(Fusion):
     def keeps_one_gaussian(self) -> bool:
         """At FP 0 (naive fusion) or 1 (the report ignored) the mixture has one term."""
         return self.fp_rate in (0.0, 1.0)
+
+    def combine(
+        self,
+        weights: FloatArray,
+        means: FloatArray,
+        covs: FloatArray,
+        post: tuple[FloatArray, FloatArray, FloatArray],
+        fp_rates: FloatArray | None,
+        n_labels: int,
+        n_named: int | None,
+    ) -> Fused:
+        fp = np.full(weights.shape[0], self.fp_rate) if fp_rates is None else fp_rates
+        return psda_combine(weights, means, covs, *post, fp, n_labels, n_named)
 
     def update(
         self, mixture: GaussianMixture, x: Any, label: Any, negative: bool = False

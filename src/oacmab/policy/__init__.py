@@ -1,17 +1,29 @@
 """Option selection: expected free energy (active inference) and the baseline policies."""
 
 # The import order is the registration order of POLICIES: aif, ts, then the count-based ones.
-from .active_inference import EFE_TIE_TOLERANCE, ActiveInference, argmin_within_tolerance  # noqa: I001
+from .active_inference import ActiveInference, argmin_within_tolerance  # noqa: I001
 from .thompson import ThompsonSampling
-from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
+from .base import (
+    POLICIES,
+    TIE_TOLERANCE,
+    BatchView,
+    Decision,
+    DecisionView,
+    Policy,
+    argmax_random_tie,
+    argmax_random_ties,
+    best_sites,
+    first_best,
+)
 from .counting import UCB1, EpsilonGreedy, SoftmaxExploration, RandomPolicy, Oracle
 from .efe import EFETerms, expected_free_energy, preference_vector
 
 __all__ = [
-    "EFE_TIE_TOLERANCE",
     "POLICIES",
+    "TIE_TOLERANCE",
     "UCB1",
     "ActiveInference",
+    "BatchView",
     "Decision",
     "DecisionView",
     "EFETerms",
@@ -22,7 +34,10 @@ __all__ = [
     "SoftmaxExploration",
     "ThompsonSampling",
     "argmax_random_tie",
+    "argmax_random_ties",
     "argmin_within_tolerance",
+    "best_sites",
     "expected_free_energy",
+    "first_best",
     "preference_vector",
 ]

@@ -2,36 +2,31 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.special import softmax
 
-from .._validate import FloatArray
+from .._validate import FloatArray, IntArray
 from ..component import param
-from .base import POLICIES, Decision, DecisionView, Policy
-from .efe import efe_terms_laplace
-
-#: EFEs closer than this (relative to 1 + |EFE|) are ties: the Newton solves behind them are
-#: accurate to about 1e-12, so smaller differences are rounding, not information.
-EFE_TIE_TOLERANCE = 1e-9
+from .base import POLICIES, TIE_TOLERANCE, BatchView, DecisionView, Policy, best_sites
+from .efe import batch_outcome_terms, efe_tail
 
 
-def argmin_within_tolerance(efe: FloatArray, tol: float = EFE_TIE_TOLERANCE) -> Any:
-    """The lowest index whose EFE is within ``tol * (1 + |min|)`` of the minimum; efe (K,)
-    gives an int, efe (R, K) an int array (R,), one per row.
+def argmin_within_tolerance(efe: FloatArray, tol: float = TIE_TOLERANCE) -> Any:
+    """The lowest index whose EFE is within ``tol * (1 + |min|)`` of the minimum
+    (:func:`~oacmab.policy.base.best_sites`); efe (K,) gives an int, efe (R, K) an int array
+    (R,), one per row.
 
     Sites with identical beliefs and contexts (unvisited sites sharing a context) have equal
     EFEs up to rounding; which of them the solver's rounding makes smallest depends on how the
     batch was laid out, so a plain ``argmin`` would break such ties arbitrarily. Ties go to the
     lowest index, as ``argmin`` does for exact ties.
     """
-    values = np.asarray(efe)
-    best = values.min(axis=-1, keepdims=True)
-    within = values <= best + tol * (1.0 + np.abs(best))
-    first = np.argmax(within, axis=-1)  # the first True of each row
-    return int(first) if values.ndim == 1 else first
+    first = np.argmax(best_sites(efe, lower_is_better=True, tol=tol), axis=-1)
+    return int(first) if np.ndim(efe) == 1 else first
 
 
 @POLICIES.register("aif")
@@ -44,9 +39,9 @@ class ActiveInference(Policy):
     ----------
     selection
         "argmin" (the paper) picks :math:`\arg\min_k \mathrm{EFE}(a_k)` (EFEs within
-        :data:`EFE_TIE_TOLERANCE` of the minimum are ties, which go to the lowest index);
-        "sample" draws :math:`q(a) \propto \exp(-\gamma\,\mathrm{EFE}(a))` (the authors'
-        companion paper).
+        :data:`~oacmab.policy.base.TIE_TOLERANCE` of the minimum are ties, which go to the
+        lowest index); "sample" draws :math:`q(a) \propto \exp(-\gamma\,\mathrm{EFE}(a))`
+        (the authors' companion paper).
     gamma
         :math:`\gamma`, the precision of the "sample" rule (default 30).
     renormalize
@@ -71,12 +66,33 @@ class ActiveInference(Policy):
 
     def efe(self, view: DecisionView) -> FloatArray:
         """EFE of every site, shape (K,)."""
-        return efe_terms_laplace(
-            view.beliefs, view.contexts, view.preference, renormalize=self.renormalize
-        ).efe
+        return np.asarray(self.efe_batch(BatchView.of(view))[0])
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
-        efe = self.efe(view)
+    def efe_batch(self, view: BatchView) -> FloatArray:
+        """EFE of every run and site, shape (R, K): the solves of all R K beliefs in one
+        compiled call, then the compiled tail per preference vector."""
+        n_runs, n_sites = view.beliefs.shape
+        log_w, log_c, kl = batch_outcome_terms(view.beliefs, view.contexts)
+        efe = np.empty(n_runs * n_sites)
+        prefs, which = np.unique(view.preference, axis=0, return_inverse=True)
+        rows = np.repeat(np.asarray(which).reshape(-1), n_sites)
+        for j, pref in enumerate(prefs):
+            sel = rows == j
+            lw, lc, kk = (
+                (log_w, log_c, kl) if len(prefs) == 1 else (log_w[sel], log_c[sel], kl[sel])
+            )
+            risk, ambiguity, _ = efe_tail(lw, lc, kk, np.log(pref), bool(self.renormalize))
+            efe[sel] = risk + ambiguity
+        return efe.reshape(n_runs, n_sites)
+
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
+        efe = self.efe_batch(view)
         if self.selection == "argmin":
-            return self._decision(argmin_within_tolerance(efe), efe)
-        return self._decision(int(rng.choice(efe.shape[0], p=softmax(-self.gamma * efe))), efe)
+            return np.asarray(argmin_within_tolerance(efe), dtype=np.int64), efe
+        sites = [
+            int(rng.choice(view.n_sites, p=softmax(-self.gamma * efe[r])))
+            for r, rng in enumerate(rngs)
+        ]
+        return np.array(sites, dtype=np.int64), efe

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
-from .._validate import FloatArray
+from .._validate import FloatArray, IntArray
 from ..component import Component, Registry
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, MixtureBatch
 
 #: Policy classes by short name (the ``<policy>`` of an agent name ``'<policy>/<fusion>'``).
 POLICIES: Registry[type[Policy]] = Registry("policy")
@@ -54,6 +55,57 @@ class DecisionView:
 
 
 @dataclass(frozen=True)
+class BatchView:
+    """What a policy may look at when it picks a site in each of R runs at once.
+
+    Attributes
+    ----------
+    beliefs : MixtureBatch of shape (R, K)
+        :math:`q(\\theta_k)` of every run and site (padded mixands of weight 0).
+    contexts : (R, K, C)
+    preference : (R, F)
+        :math:`p_{ev}(o)` of every run.
+    preferred_label : int array (R,)
+    counts, successes : (R, K)
+    t : int array (R,)
+        The step each run is about to take (1-based).
+    true_psi : (R, K) or None
+        The true :math:`\\psi_k` (simulations only; the oracle reads it).
+    """
+
+    beliefs: MixtureBatch
+    contexts: FloatArray
+    preference: FloatArray
+    preferred_label: IntArray
+    counts: FloatArray
+    successes: FloatArray
+    t: IntArray
+    true_psi: FloatArray | None = None
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.counts.shape[0])
+
+    @property
+    def n_sites(self) -> int:
+        return int(self.counts.shape[1])
+
+    @classmethod
+    def of(cls, view: DecisionView) -> BatchView:
+        """The one-run batch of ``view``."""
+        return cls(
+            beliefs=MixtureBatch.of([view.beliefs]),
+            contexts=np.asarray(view.contexts, dtype=np.float64)[None],
+            preference=np.asarray(view.preference, dtype=np.float64)[None],
+            preferred_label=np.array([view.preferred_label], dtype=np.int64),
+            counts=np.asarray(view.counts, dtype=np.float64)[None],
+            successes=np.asarray(view.successes, dtype=np.float64)[None],
+            t=np.array([view.t], dtype=np.int64),
+            true_psi=None if view.true_psi is None else np.asarray(view.true_psi)[None],
+        )
+
+
+@dataclass(frozen=True)
 class Decision:
     """A policy's choice and the numbers it chose by.
 
@@ -79,9 +131,15 @@ class Decision:
 class Policy(Component):
     """Base of the option-selection policies: frozen, stateless, parameters declared once.
 
-    A policy maps ``(rng, view)`` to a :class:`Decision`; the generator comes first and is the
-    only source of randomness. Subclasses implement :meth:`decide`; :meth:`select` and
-    :meth:`scores` follow from it.
+    A policy maps ``(rngs, view)`` of R runs to their sites and scores
+    (:meth:`decide_batch`, what every subclass implements, once); each run draws only from its
+    own generator, so a run's decision does not depend on the other runs of the batch.
+    :meth:`decide` (one run, a :class:`Decision`), :meth:`select` and :meth:`scores` follow.
+
+    Ties: the best sites are those whose score is within :data:`TIE_TOLERANCE` (relative to
+    ``1 + |best|``) of the best score (:func:`best_sites`), so that rounding in the last bits
+    (another CPU, another batch layout) does not change a decision; each policy states how it
+    breaks them.
     """
 
     #: What :attr:`Decision.scores` holds for this policy.
@@ -89,9 +147,18 @@ class Policy(Component):
     #: Whether the policy prefers low scores.
     lower_is_better: ClassVar[bool] = False
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
-        """The site to visit and the scores it was chosen by."""
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
+        """The site to visit in each run, (R,), and the scores it was chosen by, (R, K);
+        ``rngs[r]`` is run r's generator."""
         raise NotImplementedError
+
+    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+        """The site to visit and the scores it was chosen by (:meth:`decide_batch` of one
+        run)."""
+        sites, scores = self.decide_batch([rng], BatchView.of(view))
+        return self._decision(int(sites[0]), scores[0])
 
     def select(self, rng: np.random.Generator, view: DecisionView) -> int:
         """The site to visit, in ``0..K-1``."""
@@ -111,7 +178,45 @@ class Policy(Component):
         )
 
 
+#: Scores closer than this to the best (relative to ``1 + |best|``) are ties: the Newton solves
+#: behind the Bayesian scores are accurate to about 1e-12, so smaller differences are
+#: rounding, not information (sites with identical beliefs and contexts, unvisited sites
+#: sharing a context, have equal scores up to rounding).
+TIE_TOLERANCE = 1e-9
+
+
+def best_sites(scores: Any, lower_is_better: bool, tol: float = TIE_TOLERANCE) -> Any:
+    """The mask (..., K) of the sites tied for best in ``scores`` (..., K): within
+    ``tol * (1 + |best|)`` of the best (the least where ``lower_is_better``)."""
+    values = np.asarray(scores, dtype=np.float64)
+    best = (
+        values.min(axis=-1, keepdims=True)
+        if lower_is_better
+        else values.max(axis=-1, keepdims=True)
+    )
+    with np.errstate(invalid="ignore"):
+        near = np.abs(values - best) <= tol * (1.0 + np.abs(best))
+    return near | (values == best)
+
+
+def first_best(scores: Any, lower_is_better: bool) -> Any:
+    """The lowest index of the sites tied for best (:func:`best_sites`): an int for scores
+    (K,), an int array (R,) for scores (R, K)."""
+    first = np.argmax(best_sites(scores, lower_is_better), axis=-1)
+    return int(first) if np.ndim(scores) == 1 else first
+
+
 def argmax_random_tie(rng: np.random.Generator, values: FloatArray) -> int:
-    """Index of the largest value, ties broken uniformly at random."""
-    best = np.flatnonzero(values == values.max())
+    """Index of the largest value, values (K,); the sites tied for it (:func:`best_sites`) are
+    broken uniformly at random by one ``rng.choice`` (no draw without a tie)."""
+    best = np.flatnonzero(best_sites(values, lower_is_better=False))
     return int(best[0] if best.size == 1 else rng.choice(best))
+
+
+def argmax_random_ties(rngs: Sequence[np.random.Generator], values: FloatArray) -> IntArray:
+    """:func:`argmax_random_tie` of every run: values (R, K), ``rngs[r]`` run r's generator."""
+    tied = best_sites(values, lower_is_better=False)
+    out = np.argmax(tied, axis=1)
+    for r in np.flatnonzero(tied.sum(axis=1) > 1).tolist():
+        out[r] = int(rngs[r].choice(np.flatnonzero(tied[r])))
+    return np.asarray(out, dtype=np.int64)

@@ -1,23 +1,25 @@
 r"""Context-free baselines on empirical frequencies of the preferred label :math:`f_p`.
 
 Each acts on :math:`\hat\psi_k = s_k / n_k` (successes over observations of site k, counting
-fused external reports); a site never observed has :math:`\hat\psi_k = 0`.
+fused external reports); a site never observed has :math:`\hat\psi_k = 0`. Every run of a batch
+draws from its own generator, in the order one run alone would.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import softmax
 
-from .._validate import FloatArray
+from .._validate import FloatArray, IntArray
 from ..component import param
-from .base import POLICIES, Decision, DecisionView, Policy, argmax_random_tie
+from .base import POLICIES, BatchView, Policy, argmax_random_tie, first_best
 
 
-def empirical_means(view: DecisionView) -> FloatArray:
-    """:math:`\\hat\\psi_k`, shape (K,); 0 for sites never observed."""
+def empirical_means(view: BatchView) -> FloatArray:
+    """:math:`\\hat\\psi_k`, shape (R, K); 0 for sites never observed."""
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(view.counts > 0, view.successes / view.counts, 0.0)
 
@@ -26,7 +28,9 @@ def empirical_means(view: DecisionView) -> FloatArray:
 @dataclass(frozen=True)
 class UCB1(Policy):
     r"""UCB1 (Auer et al. 2002): every unobserved site first (at random), then
-    :math:`\arg\max_k \hat\psi_k + c\sqrt{2\ln n / n_k}`, n the total observation count.
+    :math:`\arg\max_k \hat\psi_k + c\sqrt{2\ln n / n_k}`, n the total observation count; the
+    sites tied for the largest index (:func:`~oacmab.policy.base.best_sites`) are broken
+    uniformly at random.
 
     Scores: the UCB index, :math:`+\infty` for a site never observed.
     """
@@ -35,22 +39,27 @@ class UCB1(Policy):
 
     score_name = "ucb_index"
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
-        unseen = np.flatnonzero(view.counts <= 0)
-        total = float(view.counts.sum())
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
+        counts = view.counts
+        total = np.maximum(counts.sum(axis=1, keepdims=True), 1.0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            bonus = self.c * np.sqrt(2.0 * np.log(max(total, 1.0)) / view.counts)
-        index = np.where(view.counts > 0, empirical_means(view) + bonus, np.inf)
-        if unseen.size:
-            return self._decision(int(rng.choice(unseen)), index)
-        return self._decision(argmax_random_tie(rng, index), index)
+            bonus = self.c * np.sqrt(2.0 * np.log(total) / counts)
+        index = np.where(counts > 0, empirical_means(view) + bonus, np.inf)
+        sites = np.empty(view.n_runs, dtype=np.int64)
+        for r, rng in enumerate(rngs):
+            unseen = np.flatnonzero(counts[r] <= 0)
+            sites[r] = rng.choice(unseen) if unseen.size else argmax_random_tie(rng, index[r])
+        return sites, index
 
 
 @POLICIES.register("egreedy")
 @dataclass(frozen=True)
 class EpsilonGreedy(Policy):
     r"""With probability :math:`\varepsilon` a uniformly random site, else
-    :math:`\arg\max_k \hat\psi_k` (ties at random). Scores: :math:`\hat\psi_k`."""
+    :math:`\arg\max_k \hat\psi_k`, the tied sites (:func:`~oacmab.policy.base.best_sites`)
+    broken uniformly at random. Scores: :math:`\hat\psi_k`."""
 
     epsilon: float = param(
         0.25, "Probability of a uniformly random site (paper: 0.25).", ge=0.0, le=1.0
@@ -58,17 +67,24 @@ class EpsilonGreedy(Policy):
 
     score_name = "psi_empirical"
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
         means = empirical_means(view)
-        if rng.random() < self.epsilon:
-            return self._decision(int(rng.integers(view.n_sites)), means)
-        return self._decision(argmax_random_tie(rng, means), means)
+        sites = np.empty(view.n_runs, dtype=np.int64)
+        for r, rng in enumerate(rngs):
+            if rng.random() < self.epsilon:
+                sites[r] = rng.integers(view.n_sites)
+            else:
+                sites[r] = argmax_random_tie(rng, means[r])
+        return sites, means
 
 
 @POLICIES.register("softmax")
 @dataclass(frozen=True)
 class SoftmaxExploration(Policy):
-    r"""Boltzmann exploration: :math:`q(a=k) \propto \exp(\hat\psi_k / \tau)`.
+    r"""Boltzmann exploration: :math:`q(a=k) \propto \exp(\hat\psi_k / \tau)` (a draw: no
+    ties to break).
 
     Scores: :math:`\hat\psi_k`.
     """
@@ -79,10 +95,18 @@ class SoftmaxExploration(Policy):
 
     score_name = "psi_empirical"
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
         means = empirical_means(view)
-        probs = softmax(means / self.temperature)
-        return self._decision(int(rng.choice(view.n_sites, p=probs)), means)
+        sites = np.array(
+            [
+                rng.choice(view.n_sites, p=softmax(means[r] / self.temperature))
+                for r, rng in enumerate(rngs)
+            ],
+            dtype=np.int64,
+        )
+        return sites, means
 
 
 @POLICIES.register("random")
@@ -92,23 +116,28 @@ class RandomPolicy(Policy):
 
     score_name = "probability"
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
-        return self._decision(
-            int(rng.integers(view.n_sites)), np.full(view.n_sites, 1.0 / view.n_sites)
-        )
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
+        sites = np.array([rng.integers(view.n_sites) for rng in rngs], dtype=np.int64)
+        return sites, np.full((view.n_runs, view.n_sites), 1.0 / view.n_sites)
 
 
 @POLICIES.register("oracle")
 @dataclass(frozen=True)
 class Oracle(Policy):
-    r"""The best site, :math:`\arg\max_k \psi_k`, from the true parameters (simulation only).
+    r"""The best site, :math:`\arg\max_k \psi_k`, from the true parameters (simulation only);
+    of the sites tied for it (:func:`~oacmab.policy.base.best_sites`) the lowest index.
 
     Scores: the true :math:`\psi_k`.
     """
 
     score_name = "psi_true"
 
-    def decide(self, rng: np.random.Generator, view: DecisionView) -> Decision:
+    def decide_batch(
+        self, rngs: Sequence[np.random.Generator], view: BatchView
+    ) -> tuple[IntArray, FloatArray]:
         if view.true_psi is None:
             raise ValueError("the oracle policy needs the true psi (only a simulation has it)")
-        return self._decision(int(np.argmax(view.true_psi)), view.true_psi)
+        psi = np.asarray(view.true_psi, dtype=np.float64)
+        return np.asarray(first_best(psi, lower_is_better=False), dtype=np.int64), psi

@@ -31,7 +31,7 @@ from .._validate import (
     check_probability,
     n_labels_of,
 )
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, MixtureBatch
 from ..update.laplace import logit_prior, solve_outcomes
 from ._tail import efe_tail, pad_mixands
 
@@ -157,14 +157,50 @@ def mixand_outcome_terms(
 
     K mixtures (same d), xs (K, C); F * sum_k M_k Laplace solves in one compiled call.
     """
-    weights = [m.weights for m in mixtures]
+    return _outcome_terms(
+        [m.weights for m in mixtures],
+        [m.means for m in mixtures],
+        [m.covs for m in mixtures],
+        xs,
+        n_labels,
+    )
+
+
+def batch_outcome_terms(
+    beliefs: MixtureBatch, contexts: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`mixand_outcome_terms` of the R K beliefs of a batch (R, K) with contexts
+    (R, K, C), as R K arms, run-major: (R K, M') and (R K, M', F)."""
+    flat = int(np.prod(beliefs.shape))
+    m, d = beliefs.max_components, beliefs.dim
+    n_mix = beliefs.n_mix.reshape(flat)
+    weights = beliefs.weights.reshape(flat, m)
+    means = beliefs.means.reshape(flat, m, d)
+    covs = beliefs.covs.reshape(flat, m, d, d)
+    if np.all(n_mix == m):
+        w, mu, sig = list(weights), list(means), list(covs)
+    else:
+        w = [weights[a, :n] for a, n in enumerate(n_mix)]
+        mu = [means[a, :n] for a, n in enumerate(n_mix)]
+        sig = [covs[a, :n] for a, n in enumerate(n_mix)]
+    n_labels = n_labels_of(d, contexts.shape[-1])
+    return _outcome_terms(w, mu, sig, contexts.reshape(flat, -1), n_labels)
+
+
+def _outcome_terms(
+    weights: Sequence[FloatArray],
+    means: Sequence[FloatArray],
+    covs: Sequence[FloatArray],
+    xs: FloatArray,
+    n_labels: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`mixand_outcome_terms` of K beliefs given as arrays: weights[k] (M_k,), means[k]
+    (M_k, d), covs[k] (M_k, d, d), xs (K, C)."""
     with np.errstate(divide="ignore"):  # before the solves: cheaper while Python is in cache
         rows_log_w = np.log(np.concatenate(weights))
     n_mix = [w.shape[0] for w in weights]  # the mixand counts, without n_components' calls
-    k, m_max = len(mixtures), max(n_mix)
-    rows_log_c, rows_kl = solve_outcomes(
-        [m.means for m in mixtures], [m.covs for m in mixtures], xs, n_labels
-    )
+    k, m_max = len(weights), max(n_mix)
+    rows_log_c, rows_kl = solve_outcomes(means, covs, xs, n_labels)
     if min(n_mix) == m_max:  # no padding: the rows are already in (arm, mixand) order
         return (
             rows_log_w.reshape(k, m_max),

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..component import Component, Registry, param
 from ..mixture import GaussianMixture
-from .runnalls import runnalls_reduce
+from .runnalls import runnalls_reduce, runnalls_reduce_batch
 from .salmond import salmond_reduce
 
 #: Reducers by short name, in the order runnalls, salmond.
@@ -25,6 +26,11 @@ class Reducer(Component):
     def reduce(self, mixture: GaussianMixture) -> GaussianMixture:
         raise NotImplementedError
 
+    def reduce_many(self, mixtures: Sequence[GaussianMixture]) -> list[GaussianMixture]:
+        """``[self.reduce(m) for m in mixtures]`` (the batch steps' call; a reducer may do
+        them together, with the same result for each)."""
+        return [self.reduce(m) for m in mixtures]
+
 
 @REDUCERS.register("runnalls")
 @dataclass(frozen=True)
@@ -33,6 +39,11 @@ class Runnalls(Reducer):
 
     def reduce(self, mixture: GaussianMixture) -> GaussianMixture:
         return runnalls_reduce(mixture, self.max_components)
+
+    def reduce_many(self, mixtures: Sequence[GaussianMixture]) -> list[GaussianMixture]:
+        """One compiled call per mixture size (:func:`runnalls_reduce_batch`), bit for bit
+        :meth:`reduce` of each."""
+        return runnalls_reduce_batch(mixtures, self.max_components)
 
 
 @REDUCERS.register("salmond")

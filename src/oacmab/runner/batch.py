@@ -1,10 +1,10 @@
-"""Batches of runs: the runs of one scenario shipped and simulated together, in lockstep.
+"""Batches of runs: the runs of one scenario shipped and simulated together.
 
 A :class:`BatchTask` is ``(scenario, runs)``; a worker simulates its runs with
-:func:`oacmab.sim.lockstep.simulate_batch` (one batched solve per step for all of them) and
+:func:`oacmab.sim.simulate_batch` (one batched solve per step for all of them) and
 returns one :class:`~oacmab.runner.tasks.RunOutput` per run, each exactly what
 :func:`~oacmab.runner.tasks.execute_task` returns for that run (the seeds depend only on
-``(root_seed, seed_index, run_index)`` and the lockstep results do not depend on which runs
+``(root_seed, seed_index, run_index)`` and a run's results do not depend on which runs
 share a batch). The sweep writes every run of a batch as it writes a single run: its own
 directory, atomically; a batch killed before its runs are written is computed again.
 """
@@ -26,9 +26,9 @@ if TYPE_CHECKING:  # pragma: no cover - typing only
 
 #: Runs per batch at most (memory: about 0.2 MB per run of T = 1000 with two agents).
 MAX_BATCH = 100
-#: ``auto`` ships single runs when the sweep has fewer agent-steps than this: lockstep gains
+#: ``auto`` ships single runs when the sweep has fewer agent-steps than this: batching gains
 #: little there (a few seconds of work), and single runs keep the finest granularity for kills
-#: and write failures. Above it lockstep pays even at K = 15, F = 12, where a run-by-run
+#: and write failures. Above it batching pays even at K = 15, F = 12, where a run-by-run
 #: agent-step costs several milliseconds (the site-transitions study: 30 000 agent-steps).
 AUTO_MIN_AGENT_STEPS = 10_000
 
@@ -53,8 +53,8 @@ class BatchTask:
 
 
 def execute_batch(batch: BatchTask) -> list[RunOutput]:
-    """Simulate the runs of ``batch`` in lockstep; one output per run, in run order."""
-    from oacmab.sim.lockstep import simulate_batch
+    """Simulate the runs of ``batch`` together; one output per run, in run order."""
+    from oacmab.sim import simulate_batch
     from oacmab.storage import reports_schema, steps_schema, tidy_table
 
     plan = batch.plan

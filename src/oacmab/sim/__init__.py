@@ -4,7 +4,7 @@ from .channel import ChannelNoise, Report, downlink_steps, make_reports
 from .dynamics import Timeline, make_timeline
 from .plan import ScenarioPlan
 from .scenario import Scenario, sample_scenario
-from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate
+from .simulate import REPORT_COLUMNS, STEP_COLUMNS, SimResult, agent_seed, simulate, simulate_batch
 from .specs import AgentSpec, ChannelSpec, ScenarioSpec, parse_agent_name
 
 __all__ = [
@@ -26,4 +26,5 @@ __all__ = [
     "parse_agent_name",
     "sample_scenario",
     "simulate",
+    "simulate_batch",
 ]

@@ -26,6 +26,7 @@ numbers).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -69,10 +70,14 @@ class ChannelNoise:
         return cls(*(rng.random(shape) for _ in range(6)))
 
 
-def draw_label(probs: FloatArray, u: float) -> int:
-    """Inverse-CDF draw of a label from ``probs`` (F,) with the uniform ``u``."""
-    cdf = np.cumsum(probs)
-    return int(min(np.searchsorted(cdf, u * cdf[-1], side="right"), probs.shape[0] - 1))
+def draw_label(probs: Any, u: Any) -> Any:
+    """Inverse-CDF draw of a label from ``probs`` (..., F) with the uniforms ``u`` (...): the
+    number of CDF entries at most ``u`` times the total, at most F - 1; an int for probs (F,)."""
+    p = np.asarray(probs, dtype=np.float64)
+    cdf = np.cumsum(p, axis=-1)
+    v = np.asarray(u) * cdf[..., -1]
+    label = np.minimum((cdf <= v[..., None]).sum(axis=-1), p.shape[-1] - 1)
+    return int(label) if p.ndim == 1 else label
 
 
 def downlink_steps(channel: ChannelSpec, horizon: int) -> list[int]:

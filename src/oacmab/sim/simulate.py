@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from .._validate import FloatArray, check_int
-from ..fusion import NoFusion
+from .._validate import FloatArray, IntArray, check_int
+from ..batch import AgentModel, AgentState, Reports, steps
 from ..mixture import GaussianMixture
 from .channel import ChannelNoise, Report, downlink_steps, draw_label, make_reports
 from .dynamics import Timeline, dynamics_rng, is_dynamic, make_timeline
@@ -89,113 +89,191 @@ class _World:
     downlinks: frozenset[int]
     timeline: Timeline
 
+    @classmethod
+    def draw(
+        cls,
+        scenario: ScenarioSpec | Scenario | Timeline,
+        channel: ChannelSpec,
+        horizon: int,
+        seed: np.random.SeedSequence,
+    ) -> _World:
+        """The world of the run of ``seed``: the sites (a spec's drawn from the seed), the
+        timeline, the outcome uniforms and the report noise, each from its own child seed."""
+        if isinstance(scenario, ScenarioSpec):
+            sites = sample_scenario(np.random.default_rng(_child(seed, 0)), scenario)
+            timeline = (
+                make_timeline(scenario, sites, horizon, dynamics_rng(seed))
+                if is_dynamic(scenario)
+                else Timeline.constant(sites, horizon)
+            )
+        elif isinstance(scenario, Timeline):
+            if scenario.horizon != horizon:
+                raise ValueError(f"the timeline has T = {scenario.horizon}, horizon = {horizon}")
+            timeline, sites = scenario, scenario.sites
+        else:
+            sites = scenario
+            timeline = Timeline.constant(sites, horizon)
+        u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
+        noise = ChannelNoise.draw(
+            np.random.default_rng(_child(seed, 2)),
+            horizon,
+            sites.n_sites,
+            channel.reports_per_visit,
+        )
+        downlinks = frozenset(downlink_steps(channel, horizon))
+        return cls(sites, channel, noise, u_outcome, downlinks, timeline)
+
+    def reports(self, arms: IntArray, t: int) -> list[Report]:
+        """The reports of the downlink after step t, given the run's arms so far (T,); each
+        drawn from the sites in force at the step it refers to."""
+        channel, timeline, noise = self.channel, self.timeline, self.noise
+        start = t - channel.downlink_interval + 1
+        visits = {s: int(arms[s - 1]) for s in range(max(start, 1), t + 1)}
+        if len(timeline.epochs) == 1:
+            return make_reports(channel, timeline.sites, noise, visits, t)
+        if channel.report_on != "visited":
+            return make_reports(channel, timeline.epochs[int(timeline.epoch[t])], noise, visits, t)
+        out: list[Report] = []
+        for e in dict.fromkeys(int(timeline.epoch[s]) for s in visits):
+            part = {s: v for s, v in visits.items() if timeline.epoch[s] == e}
+            out += make_reports(channel, timeline.epochs[e], noise, part, t)
+        return out
+
 
 def _run_agent(
     spec: AgentSpec,
-    world: _World,
+    worlds: list[_World],
     horizon: int,
-    seed: np.random.SeedSequence,
+    seeds: list[np.random.SeedSequence],
     record: set[int],
-    kept: dict[int, tuple[GaussianMixture, ...]],
-    report_rows: list[_ReportRow],
-) -> pd.DataFrame:
-    """One agent's run: its steps table; its fused reports appended to ``report_rows`` and
-    its beliefs after the steps in ``record`` put in ``kept``."""
-    sites, channel = world.sites, world.channel
-    probs, psi = sites.label_probs, sites.psi
-    agent = spec.make_agent(
-        sites.contexts,
-        sites.n_labels,
-        sites.preferred_label,
-        channel.fp_rate,
-        psi,
-        reporters=channel.reporters,
+) -> tuple[
+    list[pd.DataFrame], list[list[_ReportRow]], list[dict[int, tuple[GaussianMixture, ...]]]
+]:
+    """One agent spec in every run, the runs advanced together through the batch steps
+    (:mod:`oacmab.batch.steps`): per run its steps table, its fused reports' rows and its
+    beliefs after the steps in ``record``."""
+    channel = worlds[0].channel
+    n_runs = len(worlds)
+    agents = [  # every run's agent as the online Agent makes and checks it
+        spec.make_agent(
+            w.sites.contexts,
+            w.sites.n_labels,
+            w.sites.preferred_label,
+            channel.fp_rate,
+            w.sites.psi,
+            reporters=channel.reporters,
+        )
+        for w in worlds
+    ]
+    model = agents[0].model
+    state = AgentState.initial(
+        model,
+        np.stack([a.contexts for a in agents]),
+        [a.beliefs for a in agents],
+        [a.preferred_label for a in agents],
+        [a.reporters for a in agents],
+        np.stack([w.sites.psi for w in worlds]),
     )
-    declared = bool(agent.reporters)
-    fuses = not isinstance(spec.fusion, NoFusion)
-    timeline = world.timeline
-    static = timeline.is_constant
-    psi_t = timeline.psi()
-    rng = np.random.default_rng(agent_seed(seed, spec.name))
-    arms = np.empty(horizon, dtype=np.int64)
-    labels = np.empty(horizon, dtype=np.int64)
+    declared = bool(agents[0].reporters)
+    fuses = model.fusion.fuses
+    psi_t = np.stack([w.timeline.psi() for w in worlds])  # (R, T+1, K)
+    preferred_t = np.stack([w.timeline.preferred for w in worlds])  # (R, T+1)
+    dynamic = not all(w.timeline.is_constant for w in worlds)
+    u_outcome = np.stack([w.u_outcome for w in worlds])  # (R, T+1)
+    probs = np.stack([w.sites.label_probs for w in worlds])  # (R, K, F), dynamic: per step
+    rngs = [np.random.default_rng(agent_seed(s, spec.name)) for s in seeds]
+    arms = np.empty((n_runs, horizon), dtype=np.int64)
+    labels = np.empty((n_runs, horizon), dtype=np.int64)
     seconds = np.empty(horizon)
-    visits: dict[int, int] = {}
-    pending: dict[int, list[Report]] = {}
+    pending: dict[int, list[tuple[int, Report]]] = {}
+    rows: list[list[_ReportRow]] = [[] for _ in worlds]
+    kept: list[dict[int, tuple[GaussianMixture, ...]]] = [{} for _ in worlds]
+    runs = np.arange(n_runs)
     if 0 in record:
-        kept[0] = agent.beliefs
+        for r in range(n_runs):
+            kept[r][0] = state.beliefs.row(r)
     for t in range(1, horizon + 1):
-        if not static:  # what is in force at step t (oacmab.sim.dynamics)
-            if timeline.preferred[t] != agent.preferred_label:
-                agent.set_preference(int(timeline.preferred[t]))
-            agent.true_psi = psi_t[t]
-            probs = timeline.label_probs(t)
+        if dynamic:  # what is in force at step t (oacmab.sim.dynamics)
+            change = np.flatnonzero(preferred_t[:, t] != state.preferred_label)
+            if change.size:
+                state = steps.set_preference(model, state, change, preferred_t[change, t])
+            state = state.replace(true_psi=psi_t[:, t])
+            probs = np.stack([w.timeline.label_probs(t) for w in worlds])
         tic = time.perf_counter()
-        site = agent.select(rng)
-        seconds[t - 1] = time.perf_counter() - tic
-        label = draw_label(probs[site], world.u_outcome[t])
-        agent.observe(site, label)
-        arms[t - 1], labels[t - 1] = site, label
-        visits[t] = site
-        if t in world.downlinks:
-            for rep in _reports(channel, timeline, world.noise, visits, t):
-                pending.setdefault(rep.step_arrive, []).append(rep)
-        for rep in pending.pop(t, []):
-            if not fuses:
-                continue
-            reporter = rep.reporter if declared else None
-            info = agent.report(rep.site, rep.label, reporter=reporter, negative=rep.negative)
-            learned = (
-                agent.reporters[rep.reporter].fp_rate_estimate() if reporter is not None else np.nan
-            )
-            report_rows.append(
-                (
-                    spec.name,
-                    rep.site,
-                    rep.step_ref,
-                    rep.step_arrive,
-                    rep.label,
-                    rep.correct,
-                    np.nan if info.gamma1 is None else info.gamma1,
-                    rep.reporter,
-                    rep.negative,
-                    learned,
-                )
-            )
+        sites, _ = steps.decide(model, state, rngs)
+        seconds[t - 1] = (time.perf_counter() - tic) / n_runs
+        label = draw_label(probs[runs, sites], u_outcome[:, t])
+        state, _ = steps.observe(model, state, sites, label)
+        arms[:, t - 1], labels[:, t - 1] = sites, label
+        if fuses and t in worlds[0].downlinks:
+            for r, w in enumerate(worlds):
+                for rep in w.reports(arms[r], t):
+                    pending.setdefault(rep.step_arrive, []).append((r, rep))
+        due = pending.pop(t, [])
+        while due:  # one report of each run at a time, each run's in their order
+            first: dict[int, int] = {}
+            for i, (r, _) in enumerate(due):
+                first.setdefault(r, i)
+            now = [due[i] for i in first.values()]
+            due = [item for i, item in enumerate(due) if i not in set(first.values())]
+            state = _fuse(model, state, spec.name, now, declared, rows)
         if t in record:
-            kept[t] = agent.beliefs
-    return pd.DataFrame(
-        {
-            "agent": spec.name,
-            "t": np.arange(1, horizon + 1, dtype=np.int64),
-            "arm": arms,
-            "label": labels,
-            "reward": (labels == timeline.preferred[1:]).astype(np.int64),
-            "regret": np.cumsum(psi_t[1:].max(axis=1) - psi_t[np.arange(1, horizon + 1), arms]),
-            "decision_seconds": seconds,
-        }
+            for r in range(n_runs):
+                kept[r][t] = state.beliefs.row(r)
+    frames = []
+    t_col = np.arange(1, horizon + 1, dtype=np.int64)
+    for r in range(n_runs):
+        frames.append(
+            pd.DataFrame(
+                {
+                    "agent": spec.name,
+                    "t": t_col,
+                    "arm": arms[r],
+                    "label": labels[r],
+                    "reward": (labels[r] == preferred_t[r, 1:]).astype(np.int64),
+                    "regret": np.cumsum(psi_t[r, 1:].max(axis=1) - psi_t[r, t_col, arms[r]]),
+                    "decision_seconds": seconds,
+                }
+            )
+        )
+    return frames, rows, kept
+
+
+def _fuse(
+    model: AgentModel,
+    state: AgentState,
+    name: str,
+    due: list[tuple[int, Report]],
+    declared: bool,
+    rows: list[list[_ReportRow]],
+) -> AgentState:
+    """Reports of distinct runs fused together; their rows appended to ``rows[run]``."""
+    reports = Reports(
+        runs=np.array([r for r, _ in due], dtype=np.int64),
+        sites=np.array([rep.site for _, rep in due], dtype=np.int64),
+        labels=[rep.label for _, rep in due],
+        negative=np.array([rep.negative for _, rep in due], dtype=bool),
+        reporters=[rep.reporter for _, rep in due] if declared else None,
     )
-
-
-def _reports(
-    channel: ChannelSpec,
-    timeline: Timeline,
-    noise: ChannelNoise,
-    visits: dict[int, int],
-    t: int,
-) -> list[Report]:
-    """The reports of the downlink after step t; each drawn from the sites in force at the
-    step it refers to."""
-    if len(timeline.epochs) == 1:
-        return make_reports(channel, timeline.sites, noise, visits, t)
-    if channel.report_on != "visited":
-        return make_reports(channel, timeline.epochs[int(timeline.epoch[t])], noise, visits, t)
-    steps = [s for s in range(t - channel.downlink_interval + 1, t + 1) if s in visits]
-    out: list[Report] = []
-    for e in dict.fromkeys(int(timeline.epoch[s]) for s in steps):
-        part = {s: visits[s] for s in steps if timeline.epoch[s] == e}
-        out += make_reports(channel, timeline.epochs[e], noise, part, t)
-    return out
+    state, infos = steps.fuse(model, state, reports)
+    for (r, rep), info in zip(due, infos, strict=True):
+        learned = state.reporters[r][rep.reporter].fp_rate_estimate() if declared else float("nan")
+        gamma1 = np.nan if info.gamma1 is None else info.gamma1
+        rows[r].append(
+            (
+                name,
+                rep.site,
+                rep.step_ref,
+                rep.step_arrive,
+                rep.label,
+                rep.correct,
+                gamma1,
+                rep.reporter,
+                rep.negative,
+                learned,
+            )
+        )
+    return state
 
 
 def simulate(
@@ -213,46 +291,63 @@ def simulate(
     outcome uniforms of each step and the report noise are drawn once from ``seed``; agent i's
     policy randomness comes from :func:`agent_seed`. The result depends only on the arguments.
     ``record_beliefs``: steps after which every agent's beliefs are kept (after that step's
-    reading and any reports fused at its end; 0 means the prior).
+    reading and any reports fused at its end; 0 means the prior). :func:`simulate_batch` of
+    one seed.
     """
-    horizon = check_int(horizon, "horizon", minimum=1)
     if not isinstance(seed, np.random.SeedSequence):
         raise TypeError(f"seed must be a numpy.random.SeedSequence, got {type(seed).__name__}")
+    return simulate_batch(scenario, channel, agents, horizon, [seed], record_beliefs)[0]
+
+
+def simulate_batch(
+    scenario: ScenarioSpec | Scenario | Timeline,
+    channel: ChannelSpec,
+    agents: Sequence[AgentSpec],
+    horizon: int,
+    seeds: Sequence[np.random.SeedSequence],
+    record_beliefs: Sequence[int] = (),
+) -> list[SimResult]:
+    """:func:`simulate` of every seed, the runs advanced together: at each step one batched
+    decision and one batched belief update per agent serve all of them
+    (:mod:`oacmab.batch.steps`). Each run's world and generators come from its own seed and
+    every belief gets the same bits whatever else shares the batch, so a run's result does not
+    depend on which runs share its batch; only ``decision_seconds`` is shared: the batched
+    decision's wall time divided by the number of runs."""
+    horizon = check_int(horizon, "horizon", minimum=1)
+    seeds = list(seeds)
+    for s in seeds:
+        if not isinstance(s, np.random.SeedSequence):
+            raise TypeError(f"seeds must be numpy.random.SeedSequence, got {type(s).__name__}")
     names = [a.name for a in agents]
     if len(set(names)) != len(names):
         raise ValueError(f"agents must have distinct names, got {names}")
-    if isinstance(scenario, ScenarioSpec):
-        sites = sample_scenario(np.random.default_rng(_child(seed, 0)), scenario)
-        timeline = (
-            make_timeline(scenario, sites, horizon, dynamics_rng(seed))
-            if is_dynamic(scenario)
-            else Timeline.constant(sites, horizon)
-        )
-    elif isinstance(scenario, Timeline):
-        if scenario.horizon != horizon:
-            raise ValueError(f"the timeline has T = {scenario.horizon}, horizon = {horizon}")
-        timeline, sites = scenario, scenario.sites
-    else:
-        sites = scenario
-        timeline = Timeline.constant(sites, horizon)
-    u_outcome = np.random.default_rng(_child(seed, 1)).random(horizon + 1)
-    noise = ChannelNoise.draw(
-        np.random.default_rng(_child(seed, 2)), horizon, sites.n_sites, channel.reports_per_visit
-    )
-    psi = sites.psi
-    downlinks = frozenset(downlink_steps(channel, horizon))
-
     record = {check_int(t, "record_beliefs[]", minimum=0) for t in record_beliefs}
-    world = _World(sites, channel, noise, u_outcome, downlinks, timeline)
-    beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]] = {}
-    step_frames = []
-    report_rows: list[_ReportRow] = []
+    if not seeds:
+        return []
+    worlds = [_World.draw(scenario, channel, horizon, s) for s in seeds]
+    step_frames: list[list[pd.DataFrame]] = [[] for _ in seeds]
+    report_rows: list[list[_ReportRow]] = [[] for _ in seeds]
+    beliefs: list[dict[str, dict[int, tuple[GaussianMixture, ...]]]] = [{} for _ in seeds]
     for spec in agents:
-        kept: dict[int, tuple[GaussianMixture, ...]] = {}
-        step_frames.append(_run_agent(spec, world, horizon, seed, record, kept, report_rows))
-        if record:
-            beliefs[spec.name] = kept
-    steps = (
+        frames, rows, kept = _run_agent(spec, worlds, horizon, seeds, record)
+        for r in range(len(seeds)):
+            step_frames[r].append(frames[r])
+            report_rows[r] += rows[r]
+            if record:
+                beliefs[r][spec.name] = kept[r]
+    return [
+        _result(w, f, rows, b)
+        for w, f, rows, b in zip(worlds, step_frames, report_rows, beliefs, strict=True)
+    ]
+
+
+def _result(
+    world: _World,
+    step_frames: list[pd.DataFrame],
+    report_rows: list[_ReportRow],
+    beliefs: dict[str, dict[int, tuple[GaussianMixture, ...]]],
+) -> SimResult:
+    steps_table = (
         pd.concat(step_frames, ignore_index=True)
         if step_frames
         else pd.DataFrame({c: [] for c in STEP_COLUMNS})
@@ -271,6 +366,12 @@ def simulate(
             "learned_fp": "float64",
         }
     )
+    sites = world.sites
     return SimResult(
-        steps=steps, reports=reports, psi=psi, scenario=sites, beliefs=beliefs, timeline=timeline
+        steps=steps_table,
+        reports=reports,
+        psi=sites.psi,
+        scenario=sites,
+        beliefs=beliefs,
+        timeline=world.timeline,
     )

@@ -71,7 +71,7 @@ class Forgetting(Component):
     ) -> tuple[FloatArray, FloatArray]:
         """One step of forgetting of Gaussians given by ``means`` (..., d) and ``covs``
         (..., d, d), any leading shape: the mixands of one belief (what :meth:`apply` does)
-        or of many beliefs at once (the lockstep simulator's). Every Gaussian gets the same
+        or of many beliefs at once (the batch steps'). Every Gaussian gets the same
         bits whatever shares the call (one LAPACK solve per matrix, one product per matrix on
         contiguous inputs). Returns new C-contiguous arrays (the inputs when ``rate == 0``)."""
         if not self.active:

@@ -1,0 +1,318 @@
+"""The steps of R agents as pure functions ``(model, state, ...) -> (state, info)``.
+
+Each step is one computation over the batch: one Laplace solve (:func:`oacmab.fusion.
+solve_checked`) for the mixands of every belief it updates, the fusion rule's weight
+arithmetic (:meth:`oacmab.fusion.Fusion.combine`) over the beliefs of one size at once, the
+reducer's :meth:`~oacmab.reduction.Reducer.reduce_many` for the beliefs above its cap, and the
+policy's :meth:`~oacmab.policy.Policy.decide_batch`. Every belief gets the same bits whatever
+else shares the batch (the compiled solves handle each problem alone, every reduction over
+mixands runs on one belief's row of the per-belief length, the pads of a
+:class:`~oacmab.mixture.MixtureBatch` carry weight 0), so R runs in one batch give what they
+give one at a time. The steps donate their input state (:class:`~oacmab.batch.AgentState`).
+
+* :func:`decide`: the policy's sites and scores;
+* :func:`observe`: the robot's own readings (Bayes' rule, Laplace), then :func:`forget`;
+* :func:`fuse`: external reports (positive or negative, each run any number, each with its
+  reporter's assumed or learned FP), fused by the fusion rule;
+* :func:`forget`, :func:`set_preference`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._validate import FloatArray, IntArray
+from ..errors import ConvergenceError
+from ..fusion import Fusion, FusionInfo, NaiveFusion, report_labels, scatter, solve_checked
+from ..mixture import GaussianMixture
+from .state import AgentModel, AgentState
+
+#: The rule of the robot's own readings: taken at face value.
+_READING = NaiveFusion()
+
+#: A report: a label (positive) or the labels a negative report names.
+ReportLabel = int | tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Reports:
+    """n reports, in the order they are fused (a run may have any number, or none).
+
+    Attributes
+    ----------
+    runs, sites : int (n,)
+    labels : n labels (positive reports) or tuples of the labels named (negative ones)
+    negative : bool (n,)
+    reporters : n names of declared reporters, or None (one anonymous source)
+    """
+
+    runs: IntArray
+    sites: IntArray
+    labels: Sequence[ReportLabel]
+    negative: np.ndarray
+    reporters: Sequence[str] | None = None
+
+    def __len__(self) -> int:
+        return int(self.runs.shape[0])
+
+
+def decide(
+    model: AgentModel, state: AgentState, rngs: Sequence[np.random.Generator]
+) -> tuple[IntArray, FloatArray]:
+    """The site each run visits next, (R,), and the policy's scores, (R, K)."""
+    return model.policy.decide_batch(rngs, state.view())
+
+
+def observe(
+    model: AgentModel, state: AgentState, sites: IntArray, labels: IntArray
+) -> tuple[AgentState, list[FusionInfo]]:
+    """Every run's reading ``labels[r]`` of ``sites[r]`` fused by Bayes' rule (Laplace); the
+    tallies count one observation; then :func:`forget`. Info: one per run."""
+    runs = np.arange(state.n_runs)
+    sites = np.asarray(sites, dtype=np.int64)
+    labels = np.asarray(labels, dtype=np.int64)
+    state, infos = _update(
+        model,
+        state,
+        _READING,
+        runs,
+        sites,
+        list(labels.tolist()),
+        np.zeros(runs.shape[0], dtype=bool),
+        None,
+    )
+    state.counts[runs, sites] += 1.0
+    state.successes[runs, sites] += (labels == state.preferred_label).astype(np.float64)
+    state.label_counts[runs, sites, labels] += 1.0
+    state.label_trials[runs, sites] += 1.0
+    state = state.replace(n_steps=state.n_steps + 1)
+    return forget(model, state), infos
+
+
+def fuse(
+    model: AgentModel, state: AgentState, reports: Reports
+) -> tuple[AgentState, list[FusionInfo]]:
+    """The reports fused by the model's fusion rule, in order (the reports of one run one
+    after another); a declared reporter's report assumes that reporter's FP and updates its
+    reliability from :math:`\\gamma_1`. Tallies as :meth:`oacmab.agent.Agent.report` states.
+    Info: one per report."""
+    infos: list[FusionInfo | None] = [None] * len(reports)
+    seen: dict[int, int] = {}
+    rounds: list[list[int]] = []
+    for i, r in enumerate(reports.runs.tolist()):  # round j: the j-th report of every run
+        j = seen.get(r, 0)
+        seen[r] = j + 1
+        if j == len(rounds):
+            rounds.append([])
+        rounds[j].append(i)
+    for items in rounds:
+        state, got = _fuse_round(model, state, reports, np.array(items, dtype=np.int64))
+        for i, info in zip(items, got, strict=True):
+            infos[i] = info
+    return state, [info for info in infos if info is not None]
+
+
+def _fuse_round(
+    model: AgentModel, state: AgentState, reports: Reports, items: IntArray
+) -> tuple[AgentState, list[FusionInfo]]:
+    """Reports ``items`` (of distinct runs) fused together."""
+    runs, sites = reports.runs[items], reports.sites[items]
+    labels = [reports.labels[i] for i in items]
+    negative = np.asarray(reports.negative, dtype=bool)[items]
+    names = None if reports.reporters is None else [reports.reporters[i] for i in items]
+    fp_rates = None
+    if names is not None:
+        fp_rates = np.array(
+            [state.reporters[r][n].fp_rate_estimate() for r, n in zip(runs, names, strict=True)]
+        )
+    fusion = model.fusion
+    if fusion.fuses:
+        state, infos = _update(model, state, fusion, runs, sites, labels, negative, fp_rates)
+    else:
+        infos = [FusionInfo(float("nan"), None, 0.0)] * len(items)
+    if names is not None:
+        for r, name, info in zip(runs.tolist(), names, infos, strict=True):
+            state.reporters[r][name] = state.reporters[r][name].learn(info.gamma1)
+    weight = np.array([info.weight for info in infos])
+    pos = ~negative
+    if pos.any():
+        r, k, w = runs[pos], sites[pos], weight[pos]
+        f = np.array([labels[i] for i in np.flatnonzero(pos)], dtype=np.int64)
+        state.counts[r, k] += w
+        state.successes[r, k] += w * (f == state.preferred_label[r]).astype(np.float64)
+        state.label_counts[r, k, f] += w
+        state.label_trials[r, k] += w[:, None]
+    for i in np.flatnonzero(negative):  # counts a failure if it names f_p, else only trials
+        r, k, w = int(runs[i]), int(sites[i]), float(weight[i])
+        named = np.unique(np.asarray(labels[i], dtype=np.int64))
+        if state.preferred_label[r] in named:
+            state.counts[r, k] += w
+        state.label_trials[r, k, named] += w
+    return state, infos
+
+
+def _update(
+    model: AgentModel,
+    state: AgentState,
+    rule: Fusion,
+    runs: IntArray,
+    sites: IntArray,
+    labels: Sequence[ReportLabel],
+    negative: np.ndarray,
+    fp_rates: FloatArray | None,
+) -> tuple[AgentState, list[FusionInfo]]:
+    """The beliefs ``(runs[i], sites[i])`` (distinct) after report i by ``rule``: one Laplace
+    solve for all, the rule's arithmetic per group of beliefs of one mixand count and report
+    kind, pruning, reduction, the usability check; nothing is written unless all pass."""
+    beliefs, n_labels = state.beliefs, model.n_labels
+    n_mix = beliefs.n_mix[runs, sites]
+    named = [
+        len((lab,) if isinstance(lab, int) else lab) if neg else None
+        for lab, neg in zip(labels, negative.tolist(), strict=True)
+    ]
+    groups: dict[tuple[int, int | None], list[int]] = {}
+    for i, key in enumerate(zip(n_mix.tolist(), named, strict=True)):
+        groups.setdefault(key, []).append(i)
+    # the Laplace problems of every group, solved in one call
+    parts = []
+    for (m, _), idx in groups.items():
+        at = (runs[idx], sites[idx])
+        g_labels = np.stack([report_labels(labels[i], bool(negative[i]), n_labels) for i in idx])
+        mu, sig = beliefs.means[(*at, slice(None, m))], beliefs.covs[(*at, slice(None, m))]
+        rows = scatter(mu, sig, g_labels)
+        xs = np.repeat(state.contexts[at], m * g_labels.shape[1], axis=0)
+        parts.append((idx, m, mu, sig, rows, xs))
+    res = solve_checked(
+        np.concatenate([p[4][0] for p in parts]),
+        np.concatenate([p[4][1] for p in parts]),
+        np.concatenate([p[5] for p in parts]),
+        np.concatenate([p[4][2] for p in parts]),
+        n_labels,
+    )
+    infos: list[FusionInfo] = [FusionInfo(0.0, None, 0.0)] * len(runs)
+    writes: list[tuple[list[int], FloatArray, FloatArray, FloatArray]] = []
+    singles: list[tuple[int, GaussianMixture]] = []
+    start = 0
+    for (m, n_named), (idx, _, mu, sig, rows, _) in zip(groups, parts, strict=True):
+        size = rows[2].shape[0]
+        sl = slice(start, start + size)
+        start += size
+        g, d = len(idx), mu.shape[-1]
+        post = (
+            res.mean[sl].reshape(g, -1, d),
+            res.cov[sl].reshape(g, -1, d, d),
+            res.log_evidence[sl].reshape(g, -1),
+        )
+        weights = beliefs.weights[(runs[idx], sites[idx], slice(None, m))]
+        fused = rule.combine(
+            weights, mu, sig, post, None if fp_rates is None else fp_rates[idx], n_labels, n_named
+        )
+        for q, i in enumerate(idx):
+            gamma1 = None if fused.gamma is None else float(fused.gamma[q, 1])
+            infos[i] = FusionInfo(float(fused.log_evidence[q]), gamma1, float(fused.weight[q]))
+        keep = fused.weights > 0
+        cap = model.reducer.max_components
+        if np.all(keep == keep[0]) and int(keep[0].sum()) <= max(cap, m):
+            # every belief of the group keeps the same mixands and needs no reduction
+            col = keep[0]
+            writes.append((idx, fused.weights[:, col], fused.means[:, col], fused.covs[:, col]))
+            continue
+        for q, i in enumerate(idx):
+            row = keep[q]
+            singles.append(
+                (
+                    i,
+                    GaussianMixture.unchecked(
+                        fused.weights[q, row], fused.means[q, row], fused.covs[q, row]
+                    ),
+                )
+            )
+    if singles:
+        singles = _reduced(model, singles)
+    for idx, w, mu, sig in writes:
+        for q, i in enumerate(idx):
+            _check_usable(w[q], mu[q], sig[q], int(runs[i]), int(sites[i]), state.n_runs)
+    for i, mix in singles:
+        _check_usable(mix.weights, mix.means, mix.covs, int(runs[i]), int(sites[i]), state.n_runs)
+    for idx, w, mu, sig in writes:
+        beliefs = beliefs.put((runs[idx], sites[idx]), w, mu, sig)
+    if singles:
+        which = np.array([i for i, _ in singles], dtype=np.int64)
+        beliefs = beliefs.put_mixtures((runs[which], sites[which]), [m for _, m in singles])
+    return state.replace(beliefs=beliefs), infos
+
+
+def _reduced(
+    model: AgentModel, items: list[tuple[int, GaussianMixture]]
+) -> list[tuple[int, GaussianMixture]]:
+    """The mixtures above the reducer's cap reduced (one ``reduce_many`` call; ``reduce`` for a
+    single one); a reducer returns smaller mixtures as they are."""
+    reducer = model.reducer
+    big = [q for q, (_, mix) in enumerate(items) if mix.n_components > reducer.max_components]
+    if not big:
+        return items
+    mixes = [items[q][1] for q in big]
+    reduced = [reducer.reduce(mixes[0])] if len(mixes) == 1 else reducer.reduce_many(mixes)
+    out = list(items)
+    for q, mix in zip(big, reduced, strict=True):
+        out[q] = (items[q][0], mix)
+    return out
+
+
+def _check_usable(
+    weights: FloatArray, means: FloatArray, covs: FloatArray, run: int, site: int, n_runs: int
+) -> None:
+    """Refuse a belief that is not finite or not SPD (the caller keeps the old beliefs)."""
+    where = f"site {site}" if n_runs == 1 else f"run {run}, site {site}"
+    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(means))):
+        raise ConvergenceError(f"the update of {where} gave a non-finite belief; refused")
+    try:
+        np.linalg.cholesky(covs)
+    except np.linalg.LinAlgError:
+        raise ConvergenceError(
+            f"the update of {where} gave a covariance that is not positive definite; "
+            "refused (the belief is kept as it was)"
+        ) from None
+
+
+def forget(model: AgentModel, state: AgentState) -> AgentState:
+    """One step of forgetting of every belief of every run toward the prior
+    (:meth:`~oacmab.batch.Forgetting.apply_arrays` on all mixands at once; pads included,
+    which stay copies of their belief's mixand 0). The state itself when the rate is 0."""
+    forgetting = model.forgetting
+    if not forgetting.active:
+        return state
+    b = state.beliefs
+    means, covs = forgetting.apply_arrays(b.means, b.covs, model.prior)
+    return state.replace(beliefs=type(b)(b.weights, means, covs, b.n_mix))
+
+
+def set_preference(
+    model: AgentModel, state: AgentState, runs: IntArray, preference: Sequence[Any]
+) -> AgentState:
+    """Runs ``runs`` (distinct) want something else: ``preference[i]`` a label :math:`f_p`
+    (the vector ``model.preference.vector(F, f_p)``) or a whole checked :math:`p_{ev}(o)`
+    (F numbers, one largest: that label becomes :math:`f_p`). Beliefs are unchanged; counts
+    and successes become the label tallies of the new :math:`f_p`."""
+    pref, preferred = state.preference.copy(), state.preferred_label.copy()
+    counts, successes = state.counts.copy(), state.successes.copy()
+    for r, value in zip(np.asarray(runs).tolist(), preference, strict=True):
+        if np.ndim(value) == 0:
+            label = int(value)
+            vector = model.preference.vector(model.n_labels, label)
+        else:
+            vector = np.asarray(value, dtype=np.float64)
+            label = int(np.argmax(vector))
+        pref[r], preferred[r] = vector, label
+        counts[r] = state.label_trials[r, :, label]
+        successes[r] = state.label_counts[r, :, label]
+    return state.replace(
+        preference=pref, preferred_label=preferred, counts=counts, successes=successes
+    )
+
+
+__all__ = ["Reports", "decide", "forget", "fuse", "observe", "set_preference"]
