@@ -34,7 +34,7 @@ from oacmab.reproduce.experiments import EXPERIMENTS
 from oacmab.runner.batch import resolve_batch_size
 from oacmab.runner.tasks import run_seed
 from oacmab.sim import simulate
-from oacmab.sim.lockstep import lockstep_unsupported, simulate_batch
+from oacmab.sim import simulate_batch
 
 ROOT_SEED = 2024
 #: the forgetting rates chosen in the committed run (docs/results/dynamic.md), with 0
@@ -61,9 +61,6 @@ def measure(name: str, raw: dict[str, Any], per_run: int, workers: int) -> dict[
     agent_steps = 0
     for s in range(n_scen):
         plan = config.plan(s)
-        reason = lockstep_unsupported(plan.scenario, plan.channel, plan.agents)
-        if reason is not None:
-            raise SystemExit(f"{name}: lockstep falls back ({reason})")
         seeds = [run_seed(config.root_seed, plan.seed_index, r) for r in range(config.runs)]
         args = (plan.scenario, plan.channel, plan.agents, config.horizon)
         refs = []

@@ -396,7 +396,7 @@ class DaskCluster:
 
     def add_worker(self) -> None:
         """One more worker process (1 thread); returns once the scheduler sees it, warmed up
-        (``oacmab.sim.lockstep`` imported, the compiled kernels loaded from numba's cache)."""
+        (``oacmab.sim.simulate_batch`` imported, the compiled kernels loaded from numba's cache)."""
         from distributed import Client
 
         n = len(self.workers) + 1
@@ -456,7 +456,7 @@ def _warm_worker() -> bool:
 def warm_up() -> None:
     """A tiny lockstep simulation of the sweep's scenario: imports and the compiled kernels."""
     from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
-    from oacmab.sim.lockstep import simulate_batch
+    from oacmab.sim import simulate_batch
 
     scenario = ScenarioSpec(n_sites=5, n_context=3, n_labels=4)
     agents = [AgentSpec.parse(a) for a in SWEEP_AGENTS]

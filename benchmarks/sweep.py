@@ -41,7 +41,7 @@ from oacmab.reproduce.experiments import sweep_config
 from oacmab.runner import run_sweep
 from oacmab.runner.batch import resolve_batch_size
 from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from oacmab.sim.lockstep import simulate_batch
+from oacmab.sim import simulate_batch
 
 PAPER_RUNS = 1000
 PAPER_HORIZON = 1000
@@ -93,7 +93,7 @@ def study_seconds(runs: int, horizon: int, workers: int, batch_size: int | str) 
 
 #: Where the time of a step goes: (category, test on "file:function") in order, first match.
 _CATEGORIES = (
-    ("compiled Newton kernel (numba)", lambda f: "_kernel.py" in f or "lockstep.py:_moments" in f),
+    ("compiled Newton kernel (numba)", lambda f: "_kernel.py" in f),
     (
         "numpy numerics (einsum, matmul, cholesky, ufuncs)",
         lambda f: f.startswith("~:") and any(k in f for k in ("numpy", "ufunc", "ndarray")),

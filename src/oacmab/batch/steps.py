@@ -179,9 +179,12 @@ def _update(
         groups.setdefault(key, []).append(i)
     # the Laplace problems of every group, solved in one call
     parts = []
-    for (m, _), idx in groups.items():
+    for (m, n_named), idx in groups.items():
         at = (runs[idx], sites[idx])
-        g_labels = np.stack([report_labels(labels[i], bool(negative[i]), n_labels) for i in idx])
+        if n_named is None:  # positive reports: each mixand by its label
+            g_labels = np.array([labels[i] for i in idx], dtype=np.int64)[:, None]
+        else:
+            g_labels = np.stack([report_labels(labels[i], True, n_labels) for i in idx])
         mu, sig = beliefs.means[(*at, slice(None, m))], beliefs.covs[(*at, slice(None, m))]
         rows = scatter(mu, sig, g_labels)
         xs = np.repeat(state.contexts[at], m * g_labels.shape[1], axis=0)
@@ -234,10 +237,16 @@ def _update(
     if singles:
         singles = _reduced(model, singles)
     for idx, w, mu, sig in writes:
-        for q, i in enumerate(idx):
-            _check_usable(w[q], mu[q], sig[q], int(runs[i]), int(sites[i]), state.n_runs)
+        _check_usable(w, mu, sig, runs[idx], sites[idx], state.n_runs)
     for i, mix in singles:
-        _check_usable(mix.weights, mix.means, mix.covs, int(runs[i]), int(sites[i]), state.n_runs)
+        _check_usable(
+            mix.weights[None],
+            mix.means[None],
+            mix.covs[None],
+            runs[i : i + 1],
+            sites[i : i + 1],
+            state.n_runs,
+        )
     for idx, w, mu, sig in writes:
         beliefs = beliefs.put((runs[idx], sites[idx]), w, mu, sig)
     if singles:
@@ -264,19 +273,35 @@ def _reduced(
 
 
 def _check_usable(
-    weights: FloatArray, means: FloatArray, covs: FloatArray, run: int, site: int, n_runs: int
+    weights: FloatArray,
+    means: FloatArray,
+    covs: FloatArray,
+    runs: IntArray,
+    sites: IntArray,
+    n_runs: int,
 ) -> None:
-    """Refuse a belief that is not finite or not SPD (the caller keeps the old beliefs)."""
-    where = f"site {site}" if n_runs == 1 else f"run {run}, site {site}"
-    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(means))):
-        raise ConvergenceError(f"the update of {where} gave a non-finite belief; refused")
+    """Refuse beliefs that are not finite or not SPD: weights (g, m), means (g, m, d), covs
+    (g, m, d, d) of the beliefs ``(runs[q], sites[q])``; the caller keeps the old ones."""
+
+    def where(q: int) -> str:
+        site = int(sites[q])
+        return f"site {site}" if n_runs == 1 else f"run {int(runs[q])}, site {site}"
+
+    finite = np.isfinite(weights).all(axis=1) & np.isfinite(means).all(axis=(1, 2))
+    if not finite.all():
+        q = int(np.argmin(finite))
+        raise ConvergenceError(f"the update of {where(q)} gave a non-finite belief; refused")
     try:
         np.linalg.cholesky(covs)
     except np.linalg.LinAlgError:
-        raise ConvergenceError(
-            f"the update of {where} gave a covariance that is not positive definite; "
-            "refused (the belief is kept as it was)"
-        ) from None
+        for q in range(covs.shape[0]):
+            try:
+                np.linalg.cholesky(covs[q])
+            except np.linalg.LinAlgError:
+                raise ConvergenceError(
+                    f"the update of {where(q)} gave a covariance that is not positive "
+                    "definite; refused (the belief is kept as it was)"
+                ) from None
 
 
 def forget(model: AgentModel, state: AgentState) -> AgentState:
