@@ -145,6 +145,13 @@ class Agent:
         self._beliefs: tuple[GaussianMixture, ...] | None = beliefs
 
     # ------------------------------------------------------------------------ the state
+    def __copy__(self) -> Agent:
+        """An independent copy: the state's arrays are copied (the steps update them in
+        place); the components and the handed-out beliefs (immutable) are shared."""
+        new = object.__new__(Agent)
+        new.model, new.state, new._beliefs = self.model, self.state.copy(), self._beliefs
+        return new
+
     def _set_state(self, state: AgentState, beliefs_changed: bool = True) -> None:
         self.state = state
         if beliefs_changed:
@@ -218,6 +225,10 @@ class Agent:
         """The declared reporters by name, each with its current reliability (empty: one
         anonymous source). Learned reporters are replaced by their updated values."""
         return self.state.reporters[0]
+
+    @reporters.setter
+    def reporters(self, value: Mapping[str, Reporter]) -> None:
+        self.state = self.state.replace(reporters=(_check_reporters(value),))
 
     @property
     def true_psi(self) -> np.ndarray | None:

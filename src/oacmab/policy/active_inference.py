@@ -73,15 +73,18 @@ class ActiveInference(Policy):
         compiled call, then the compiled tail per preference vector."""
         n_runs, n_sites = view.beliefs.shape
         log_w, log_c, kl = batch_outcome_terms(view.beliefs, view.contexts)
+        pref = view.preference
+        if np.all(pref == pref[0]):  # one preference for all runs: one tail call
+            risk, ambiguity, _ = efe_tail(log_w, log_c, kl, np.log(pref[0]), self.renormalize)
+            return np.asarray(risk + ambiguity).reshape(n_runs, n_sites)
         efe = np.empty(n_runs * n_sites)
-        prefs, which = np.unique(view.preference, axis=0, return_inverse=True)
+        prefs, which = np.unique(pref, axis=0, return_inverse=True)
         rows = np.repeat(np.asarray(which).reshape(-1), n_sites)
-        for j, pref in enumerate(prefs):
+        for j, vector in enumerate(prefs):
             sel = rows == j
-            lw, lc, kk = (
-                (log_w, log_c, kl) if len(prefs) == 1 else (log_w[sel], log_c[sel], kl[sel])
+            risk, ambiguity, _ = efe_tail(
+                log_w[sel], log_c[sel], kl[sel], np.log(vector), bool(self.renormalize)
             )
-            risk, ambiguity, _ = efe_tail(lw, lc, kk, np.log(pref), bool(self.renormalize))
             efe[sel] = risk + ambiguity
         return efe.reshape(n_runs, n_sites)
 
