@@ -22,7 +22,7 @@ import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -47,6 +47,25 @@ from ..update.domain import check_domain
 #: The current agent file format; files of format 1 load too.
 FORMAT = "oacmab-agent/2"
 _FORMAT_1 = "oacmab-agent/1"
+
+
+T = TypeVar("T")
+
+
+class _ModelField(Generic[T]):
+    """An attribute of the agent that is a field of its :class:`~oacmab.batch.AgentModel`
+    (setting it replaces the model)."""
+
+    def __init__(self, field: str) -> None:
+        self.field = field
+
+    def __get__(self, agent: Agent, owner: type) -> T:
+        value: T = getattr(agent.model, self.field)
+        return value
+
+    def __set__(self, agent: Agent, value: T) -> None:
+        changes: dict[str, Any] = {self.field: value}
+        agent.model = dataclasses.replace(agent.model, **changes)
 
 
 class Agent:
@@ -240,22 +259,12 @@ class Agent:
         psi = None if value is None else np.asarray(value, dtype=np.float64)[None]
         self.state = self.state.replace(true_psi=psi)
 
-    def _component_property(field: str) -> Any:  # type: ignore[misc]  # a property factory
-        def get(self: Agent) -> Any:
-            return getattr(self.model, field)
-
-        def put(self: Agent, value: Any) -> None:
-            self.model = dataclasses.replace(self.model, **{field: value})
-
-        return property(get, put)
-
-    policy = _component_property("policy")
-    fusion = _component_property("fusion")
-    reducer = _component_property("reducer")
-    forgetting = _component_property("forgetting")
-    preference_settings = _component_property("preference")
-    prior_settings = _component_property("prior")
-    del _component_property
+    policy: _ModelField[Policy] = _ModelField("policy")
+    fusion: _ModelField[Fusion] = _ModelField("fusion")
+    reducer: _ModelField[Reducer] = _ModelField("reducer")
+    forgetting: _ModelField[Forgetting] = _ModelField("forgetting")
+    preference_settings: _ModelField[Preference] = _ModelField("preference")
+    prior_settings: _ModelField[IsotropicPrior] = _ModelField("prior")
 
     # ----------------------------------------------------------------------------- loop
     def view(self) -> DecisionView:
