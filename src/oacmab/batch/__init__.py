@@ -12,12 +12,13 @@ from . import steps
 from .forgetting import Forgetting
 from .settings import IsotropicPrior, Preference
 from .state import AgentModel, AgentState
-from .steps import Reports
+from .steps import Infos, Reports
 
 __all__ = [
     "AgentModel",
     "AgentState",
     "Forgetting",
+    "Infos",
     "IsotropicPrior",
     "Preference",
     "Reports",

@@ -19,7 +19,7 @@ give one at a time. The steps donate their input state (:class:`~oacmab.batch.Ag
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,6 +60,40 @@ class Reports:
         return int(self.runs.shape[0])
 
 
+@dataclass(frozen=True)
+class Infos:
+    """What n updates found, as arrays (item i as a :class:`~oacmab.fusion.FusionInfo`:
+    ``infos[i]``).
+
+    Attributes
+    ----------
+    log_evidence : (n,)
+    gamma1 : (n,) or None
+        PSDA's :math:`\\gamma_1`; None for the rules without association probabilities.
+    weight : (n,)
+        How much of an observation each report counted as.
+    """
+
+    log_evidence: FloatArray
+    gamma1: FloatArray | None
+    weight: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.weight.shape[0])
+
+    def __getitem__(self, i: int) -> FusionInfo:
+        gamma1 = None if self.gamma1 is None else float(self.gamma1[i])
+        return FusionInfo(float(self.log_evidence[i]), gamma1, float(self.weight[i]))
+
+    def __iter__(self) -> Iterator[FusionInfo]:
+        return (self[i] for i in range(len(self)))
+
+    @classmethod
+    def ignored(cls, n: int) -> Infos:
+        """n reports a rule ignored (log evidence NaN, no gamma, weight 0)."""
+        return cls(np.full(n, np.nan), None, np.zeros(n))
+
+
 def decide(
     model: AgentModel, state: AgentState, rngs: Sequence[np.random.Generator]
 ) -> tuple[IntArray, FloatArray]:
@@ -69,7 +103,7 @@ def decide(
 
 def observe(
     model: AgentModel, state: AgentState, sites: IntArray, labels: IntArray
-) -> tuple[AgentState, list[FusionInfo]]:
+) -> tuple[AgentState, Infos]:
     """Every run's reading ``labels[r]`` of ``sites[r]`` fused by Bayes' rule (Laplace); the
     tallies count one observation; then :func:`forget`. Info: one per run."""
     runs = np.arange(state.n_runs)
@@ -93,14 +127,12 @@ def observe(
     return forget(model, state), infos
 
 
-def fuse(
-    model: AgentModel, state: AgentState, reports: Reports
-) -> tuple[AgentState, list[FusionInfo]]:
+def fuse(model: AgentModel, state: AgentState, reports: Reports) -> tuple[AgentState, Infos]:
     """The reports fused by the model's fusion rule, in order (the reports of one run one
     after another); a declared reporter's report assumes that reporter's FP and updates its
     reliability from :math:`\\gamma_1`. Tallies as :meth:`oacmab.agent.Agent.report` states.
     Info: one per report."""
-    infos: list[FusionInfo | None] = [None] * len(reports)
+    n = len(reports)
     seen: dict[int, int] = {}
     rounds: list[list[int]] = []
     for i, r in enumerate(reports.runs.tolist()):  # round j: the j-th report of every run
@@ -109,16 +141,20 @@ def fuse(
         if j == len(rounds):
             rounds.append([])
         rounds[j].append(i)
+    log_evidence, weight, gamma1 = np.empty(n), np.empty(n), np.empty(n)
+    has_gamma = False
     for items in rounds:
-        state, got = _fuse_round(model, state, reports, np.array(items, dtype=np.int64))
-        for i, info in zip(items, got, strict=True):
-            infos[i] = info
-    return state, [info for info in infos if info is not None]
+        idx = np.array(items, dtype=np.int64)
+        state, got = _fuse_round(model, state, reports, idx)
+        log_evidence[idx], weight[idx] = got.log_evidence, got.weight
+        if got.gamma1 is not None:
+            gamma1[idx], has_gamma = got.gamma1, True
+    return state, Infos(log_evidence, gamma1 if has_gamma else None, weight)
 
 
 def _fuse_round(
     model: AgentModel, state: AgentState, reports: Reports, items: IntArray
-) -> tuple[AgentState, list[FusionInfo]]:
+) -> tuple[AgentState, Infos]:
     """Reports ``items`` (of distinct runs) fused together."""
     runs, sites = reports.runs[items], reports.sites[items]
     labels = [reports.labels[i] for i in items]
@@ -133,11 +169,11 @@ def _fuse_round(
     if fusion.fuses:
         state, infos = _update(model, state, fusion, runs, sites, labels, negative, fp_rates)
     else:
-        infos = [FusionInfo(float("nan"), None, 0.0)] * len(items)
+        infos = Infos.ignored(len(items))
     if names is not None:
-        for r, name, info in zip(runs.tolist(), names, infos, strict=True):
-            state.reporters[r][name] = state.reporters[r][name].learn(info.gamma1)
-    weight = np.array([info.weight for info in infos])
+        for q, (r, name) in enumerate(zip(runs.tolist(), names, strict=True)):
+            state.reporters[r][name] = state.reporters[r][name].learn(infos[q].gamma1)
+    weight = infos.weight
     pos = ~negative
     if pos.any():
         r, k, w = runs[pos], sites[pos], weight[pos]
@@ -161,28 +197,31 @@ def _update(
     rule: Fusion,
     runs: IntArray,
     sites: IntArray,
-    labels: Sequence[ReportLabel],
+    labels: Sequence[ReportLabel] | IntArray,
     negative: np.ndarray,
     fp_rates: FloatArray | None,
-) -> tuple[AgentState, list[FusionInfo]]:
+) -> tuple[AgentState, Infos]:
     """The beliefs ``(runs[i], sites[i])`` (distinct) after report i by ``rule``: one Laplace
     solve for all, the rule's arithmetic per group of beliefs of one mixand count and report
     kind, pruning, reduction, the usability check; nothing is written unless all pass."""
     beliefs, n_labels = state.beliefs, model.n_labels
     n_mix = beliefs.n_mix[runs, sites]
-    named = [
-        len((lab,) if isinstance(lab, int) else lab) if neg else None
-        for lab, neg in zip(labels, negative.tolist(), strict=True)
-    ]
     groups: dict[tuple[int, int | None], list[int]] = {}
-    for i, key in enumerate(zip(n_mix.tolist(), named, strict=True)):
-        groups.setdefault(key, []).append(i)
+    if not negative.any() and np.all(n_mix == n_mix[0]):  # one group (e.g. every reading)
+        groups[(int(n_mix[0]), None)] = list(range(len(runs)))
+    else:
+        named = [
+            len((lab,) if isinstance(lab, int) else lab) if neg else None
+            for lab, neg in zip(labels, negative.tolist(), strict=True)
+        ]
+        for i, key in enumerate(zip(n_mix.tolist(), named, strict=True)):
+            groups.setdefault(key, []).append(i)
     # the Laplace problems of every group, solved in one call
     parts = []
     for (m, n_named), idx in groups.items():
         at = (runs[idx], sites[idx])
         if n_named is None:  # positive reports: each mixand by its label
-            g_labels = np.array([labels[i] for i in idx], dtype=np.int64)[:, None]
+            g_labels = np.asarray(labels, dtype=np.int64)[idx][:, None]
         else:
             g_labels = np.stack([report_labels(labels[i], True, n_labels) for i in idx])
         mu, sig = beliefs.means[(*at, slice(None, m))], beliefs.covs[(*at, slice(None, m))]
@@ -196,7 +235,9 @@ def _update(
         np.concatenate([p[4][2] for p in parts]),
         n_labels,
     )
-    infos: list[FusionInfo] = [FusionInfo(0.0, None, 0.0)] * len(runs)
+    n = len(runs)
+    log_evidence, weight, gamma1 = np.empty(n), np.empty(n), np.empty(n)
+    has_gamma = False
     writes: list[tuple[list[int], FloatArray, FloatArray, FloatArray]] = []
     singles: list[tuple[int, GaussianMixture]] = []
     start = 0
@@ -214,9 +255,9 @@ def _update(
         fused = rule.combine(
             weights, mu, sig, post, None if fp_rates is None else fp_rates[idx], n_labels, n_named
         )
-        for q, i in enumerate(idx):
-            gamma1 = None if fused.gamma is None else float(fused.gamma[q, 1])
-            infos[i] = FusionInfo(float(fused.log_evidence[q]), gamma1, float(fused.weight[q]))
+        log_evidence[idx], weight[idx] = fused.log_evidence, fused.weight
+        if fused.gamma is not None:
+            gamma1[idx], has_gamma = fused.gamma[:, 1], True
         keep = fused.weights > 0
         cap = model.reducer.max_components
         if np.all(keep == keep[0]) and int(keep[0].sum()) <= max(cap, m):
@@ -252,7 +293,9 @@ def _update(
     if singles:
         which = np.array([i for i, _ in singles], dtype=np.int64)
         beliefs = beliefs.put_mixtures((runs[which], sites[which]), [m for _, m in singles])
-    return state.replace(beliefs=beliefs), infos
+    return state.replace(beliefs=beliefs), Infos(
+        log_evidence, gamma1 if has_gamma else None, weight
+    )
 
 
 def _reduced(
@@ -340,4 +383,4 @@ def set_preference(
     )
 
 
-__all__ = ["Reports", "decide", "forget", "fuse", "observe", "set_preference"]
+__all__ = ["Infos", "Reports", "decide", "forget", "fuse", "observe", "set_preference"]

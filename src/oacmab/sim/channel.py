@@ -107,24 +107,40 @@ def make_reports(
         targets = [(s, visits[s]) for s in range(start, downlink_step + 1) if s in visits]
     else:
         targets = [(downlink_step, k) for k in range(scenario.n_sites)]
-    shares = np.array([r.share for r in channel.reporters])
-    out = []
-    for step, site in targets:
-        for j in range(channel.reports_per_visit):
-            fp, name = channel.fp_rate, ""
-            if channel.reporters:
-                who = draw_label(shares, noise.u_reporter[step, site, j])
-                fp, name = channel.reporters[who].fp_rate, channel.reporters[who].name
-            correct = bool(noise.u_wrong[step, site, j] >= fp)
-            negative = bool(noise.u_negative[step, site, j] < channel.negative_prob)
-            if correct:
-                label = draw_label(probs[site], noise.u_true_label[step, site, j])
-                if negative:  # a label other than the one the site showed in a fresh draw
-                    other = min(
-                        int(noise.u_other_label[step, site, j] * (n_labels - 1)), n_labels - 2
-                    )
-                    label = other if other < label else other + 1
-            else:
-                label = min(int(noise.u_uniform_label[step, site, j] * n_labels), n_labels - 1)
-            out.append(Report(site, step, arrive, label, correct, name, negative))
+    if not targets:
+        return []
+    steps = np.repeat([s for s, _ in targets], channel.reports_per_visit)
+    sites = np.repeat([k for _, k in targets], channel.reports_per_visit)
+    j = np.tile(np.arange(channel.reports_per_visit), len(targets))
+    at = (steps, sites, j)
+    if channel.reporters:
+        shares = np.array([r.share for r in channel.reporters])
+        who = draw_label(
+            np.broadcast_to(shares, (steps.shape[0], shares.shape[0])), noise.u_reporter[at]
+        )
+        fp = np.array([r.fp_rate for r in channel.reporters])[who]
+        names = [channel.reporters[w].name for w in who.tolist()]
+    else:
+        fp, names = np.full(steps.shape[0], channel.fp_rate), [""] * steps.shape[0]
+    correct = noise.u_wrong[at] >= fp
+    negative = noise.u_negative[at] < channel.negative_prob
+    shown = draw_label(probs[sites], noise.u_true_label[at])
+    # a correct negative report names a label other than the one the site showed in a fresh
+    # draw; a wrong report is uniform over the F labels
+    other = np.minimum((noise.u_other_label[at] * (n_labels - 1)).astype(np.int64), n_labels - 2)
+    shown = np.where(negative, np.where(other < shown, other, other + 1), shown)
+    wrong = np.minimum((noise.u_uniform_label[at] * n_labels).astype(np.int64), n_labels - 1)
+    labels = np.where(correct, shown, wrong)
+    out = [
+        Report(site, step, arrive, label, ok, name, neg)
+        for site, step, label, ok, name, neg in zip(
+            sites.tolist(),
+            steps.tolist(),
+            labels.tolist(),
+            correct.tolist(),
+            names,
+            negative.tolist(),
+            strict=True,
+        )
+    ]
     return out
