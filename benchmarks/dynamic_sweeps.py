@@ -33,8 +33,7 @@ from oacmab.reproduce import dynamic as dyn
 from oacmab.reproduce.experiments import EXPERIMENTS
 from oacmab.runner.batch import resolve_batch_size
 from oacmab.runner.tasks import run_seed
-from oacmab.sim import simulate
-from oacmab.sim import simulate_batch
+from oacmab.sim import simulate, simulate_batch
 
 ROOT_SEED = 2024
 #: the forgetting rates chosen in the committed run (docs/results/dynamic.md), with 0

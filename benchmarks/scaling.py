@@ -455,8 +455,7 @@ def _warm_worker() -> bool:
 
 def warm_up() -> None:
     """A tiny lockstep simulation of the sweep's scenario: imports and the compiled kernels."""
-    from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec
-    from oacmab.sim import simulate_batch
+    from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate_batch
 
     scenario = ScenarioSpec(n_sites=5, n_context=3, n_labels=4)
     agents = [AgentSpec.parse(a) for a in SWEEP_AGENTS]

@@ -40,8 +40,7 @@ from oacmab.config import parse_config
 from oacmab.reproduce.experiments import sweep_config
 from oacmab.runner import run_sweep
 from oacmab.runner.batch import resolve_batch_size
-from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from oacmab.sim import simulate_batch
+from oacmab.sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate, simulate_batch
 
 PAPER_RUNS = 1000
 PAPER_HORIZON = 1000
