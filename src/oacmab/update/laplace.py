@@ -16,17 +16,19 @@ This equals the theta-space Laplace approximation (dimension ``d = C F``) to sol
 
 from __future__ import annotations
 
+import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba.core import config as numba_config
 
 from .._validate import FloatArray, IntArray, as_float_array, check_labels, n_labels_of
 from ..errors import ConvergenceWarning
 from ..mixture import symmetrize
-from ._kernel import LANES, laplace_logits_kernel
+from . import _kernel
 from ._moments import logit_moments_into
 from ._outcomes import problem_list, scatter_outcomes
 from .domain import check_domain
@@ -38,6 +40,54 @@ NEWTON_TOL = 1e-10
 NEWTON_MAX_ITER = 100
 
 _MAX_ITER = int(LaplaceStatus.MAX_ITER)
+
+#: Environment variable choosing the compiled Laplace kernel, read once at import:
+#: unset or ``plain``, the plain Numba kernel (:mod:`._kernel`); ``simd``, the opt-in
+#: explicit-SIMD backend (:mod:`.simd`).
+KERNEL_VARIABLE = "OACMAB_KERNEL"
+KERNEL_CHOICES = ("plain", "simd")
+
+
+def _select_kernel(value: str | None) -> tuple[str, Callable[..., Any], int]:
+    """The kernel named by ``value`` (the variable's value, None when unset): its name, its
+    ``laplace_logits_kernel`` and its lane count. ``simd`` falls back to the plain kernel with
+    a :class:`RuntimeWarning` where it cannot run (``NUMBA_DISABLE_JIT=1``; a failure to
+    import or compile it, which a one-problem call at selection time reveals)."""
+    plain = ("plain", _kernel.laplace_logits_kernel, _kernel.LANES)
+    if value is None or value == "plain":
+        return plain
+    if value != "simd":
+        raise ValueError(
+            f"{KERNEL_VARIABLE}={value!r} is not a kernel: allowed values are "
+            f"{', '.join(KERNEL_CHOICES)} (unset means plain)"
+        )
+    if numba_config.DISABLE_JIT:  # type: ignore[attr-defined]  # set from the environment
+        why = "NUMBA_DISABLE_JIT=1 is set (its LLVM intrinsics have no Python form)"
+    else:
+        try:
+            from .simd import LANES as simd_lanes
+            from .simd import laplace_logits_kernel as simd_kernel
+
+            no, index = np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.int64)
+            simd_kernel(  # one problem (F = 2, label 0): compiles it or loads the cache
+                np.zeros((1, 2)), np.eye(2)[None], no, index, index, no,
+                NEWTON_TOL, NEWTON_MAX_ITER, False, simd_lanes,
+            )  # fmt: skip
+        except Exception as exc:  # any failure to import or build it means: fall back
+            why = f"it failed to compile ({type(exc).__name__}: {exc})"
+        else:
+            return "simd", simd_kernel, int(simd_lanes)
+    warnings.warn(
+        f"{KERNEL_VARIABLE}=simd: the explicit-SIMD kernel cannot run because {why}; "
+        "using the plain kernel",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return plain
+
+
+#: The compiled kernel in use (``plain`` or ``simd``), its entry point and lane count.
+KERNEL, laplace_logits_kernel, LANES = _select_kernel(os.environ.get(KERNEL_VARIABLE))
 
 
 @dataclass(frozen=True)

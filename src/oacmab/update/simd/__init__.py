@@ -1,0 +1,25 @@
+"""The explicit-SIMD Laplace kernel: an opt-in backend, off by default.
+
+The default compiled kernel is the plain Numba one of :mod:`oacmab.update._kernel`. Setting
+the environment variable ``OACMAB_KERNEL=simd`` before :mod:`oacmab` is imported makes
+:mod:`oacmab.update.laplace` use this one instead: the kernel of revision ``0eda775``, written
+with explicit 16-wide LLVM vectors (:mod:`._simd`: ``vload``/``vstore``, fused multiply-adds,
+polynomial ``exp``/``log``, reciprocal square roots), which on an AVX-512 host takes about
+0.6 times as long per decision as the plain kernel (``docs/performance.md``, 'Backends').
+Where it cannot run (``NUMBA_DISABLE_JIT=1``: its LLVM intrinsics have no Python form; or its
+compilation fails) the plain kernel is used with a :class:`RuntimeWarning` saying why.
+
+Its entry point :func:`laplace_logits_kernel` has the plain kernel's signature and returns;
+``LANES`` is its own lane count. Cross-check: ``tests/test_simd_backend.py`` runs it in a
+subprocess with ``OACMAB_KERNEL=simd`` on random Laplace problems and EFE decisions and
+compares with the plain kernel: log evidences, KLs and EFEs within 1e-12 relative, the same
+statuses and chosen arms.
+
+Cache caveat: the compiled functions of :mod:`._kernel` inline those of :mod:`._lanes` and
+:mod:`._simd`, and Numba's cache checks only the timestamp of the cached function's own file;
+after editing ``_lanes.py`` or ``_simd.py``, clear the cache (or touch ``_kernel.py``).
+"""
+
+from ._kernel import LANES, laplace_logits_kernel
+
+__all__ = ["LANES", "laplace_logits_kernel"]
