@@ -11,12 +11,16 @@ divided by the other's in the same round), the load average, and the largest rel
 difference of the EFEs of the two copies.
 
 Usage: python benchmarks/compare_kernels.py [--against 0eda775] [--cpu host|generic]
-       [--rounds 5] [--repeats 30] [--work-dir DIR]
+       [--kernel plain|simd] [--rounds 5] [--repeats 30] [--work-dir DIR]
 
 ``--work-dir`` keeps the export and the caches between invocations (default: a temporary
 directory, so each invocation compiles both copies first).
 
 ``--cpu generic`` compiles both copies for a CPU without AVX/FMA (``NUMBA_CPU_NAME=generic``).
+
+``--kernel simd`` times this checkout's opt-in explicit-SIMD backend (``OACMAB_KERNEL=simd``
+in this copy's subprocesses only; the child checks that it is the kernel in use) instead of
+the default plain kernel.
 """
 
 from __future__ import annotations
@@ -38,6 +42,9 @@ _CHILD = r"""
 import json, os, sys, time
 import numpy as np
 from oacmab import GaussianMixture, expected_free_energy
+from oacmab.update import laplace
+if getattr(laplace, "KERNEL", "plain") != os.environ.get("OACMAB_KERNEL", "plain"):
+    sys.exit(f"asked for {os.environ['OACMAB_KERNEL']}, running {laplace.KERNEL}")
 data = np.load(sys.argv[1])
 k = int(data["K"])
 beliefs = [GaussianMixture(data[f"w{a}"], data[f"m{a}"], data[f"c{a}"]) for a in range(k)]
@@ -76,8 +83,13 @@ def _problem(path: Path) -> None:
     np.savez(path, **arrays)
 
 
-def _run(src: Path, cache: Path, problem: Path, repeats: int, cpu: str) -> dict:
+def _run(src: Path, cache: Path, problem: Path, repeats: int, cpu: str, kernel: str) -> dict:
+    """One subprocess: ``repeats`` timed decisions of copy ``src`` (``kernel``: the value of
+    OACMAB_KERNEL, or "" to leave it unset)."""
     env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(cache))
+    env.pop("OACMAB_KERNEL", None)
+    if kernel:
+        env["OACMAB_KERNEL"] = kernel
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         env[var] = "1"
     env.pop("NUMBA_CPU_NAME", None)
@@ -98,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", default="0eda775", help="the other revision")
     parser.add_argument("--cpu", choices=("host", "generic"), default="host")
+    parser.add_argument("--kernel", choices=("plain", "simd"), default="plain",
+                        help="this checkout's kernel (OACMAB_KERNEL)")  # fmt: skip
     parser.add_argument("--rounds", type=int, default=5, help="A B rounds")
     parser.add_argument("--repeats", type=int, default=30, help="timed calls per run")
     parser.add_argument("--work-dir", type=Path, default=None, help="keep exports, caches here")
@@ -114,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.rounds):
             for i, (name, src) in enumerate(copies.items()):
                 cache = tmp / f"cache-{'ab'[i]}-{args.cpu}"
-                runs[name].append(_run(src, cache, problem, args.repeats, args.cpu))
+                kernel = args.kernel if name == "this" else ""
+                runs[name].append(_run(src, cache, problem, args.repeats, args.cpu, kernel))
         load_end = os.getloadavg()[0]
     this, other = runs["this"], runs[args.against]
     ratios = [
@@ -122,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         for a, b in zip(this, other, strict=True)
     ]
     efe_a, efe_b = np.array(this[0]["efe"]), np.array(other[0]["efe"])
-    print(f"# One decision, this checkout vs {args.against}, CPU build: {args.cpu}")
+    print(f"# One decision, this checkout ({args.kernel} kernel) vs {args.against}, "
+          f"CPU build: {args.cpu}")  # fmt: skip
     print(f"load average (1 min) {load_start:.2f} at the start, {load_end:.2f} at the end")
     print(f"{args.rounds} rounds A B, {args.repeats} timed calls per run (thread CPU time)\n")
     print("| copy | median [ms] | min [ms] |")
