@@ -2,13 +2,13 @@
 
 The kernel is chosen once, when :mod:`oacmab.update.laplace` is imported, so each backend
 runs in its own subprocess on the same seeded problems: random logit-space Laplace problems
-(``solve_logits``: F = 2, 5, 12, narrow to broad priors, degenerate ones, warm chains),
-theta-space updates (``laplace_update``) and EFE decisions (K = 4 arms, 1-4 mixands). The
-two must agree to rounding: log evidences, KLs and EFEs within ``RTOL = 1e-12`` relative
-(to ``max(1, |plain|)``), modes and posterior moments within 1e-9, the same statuses and the
-same chosen arm. Also: an unknown value is a ValueError naming the variable and the allowed
-values; ``simd`` under ``NUMBA_DISABLE_JIT=1`` or when the backend fails to build falls back
-to the plain kernel with a RuntimeWarning.
+(``solve_logits``: F = 2, 5, 12, narrow to broad priors, degenerate ones, warm chains) and
+those of ``test_compiled_layer.cpu_problems`` (24 theta-space updates, three EFE decisions
+at K = 4, 1-4 mixands). The two must agree to rounding: log evidences, KLs and EFEs within
+``RTOL = 1e-12`` relative (to ``max(1, |plain|)``), modes and posterior moments within 1e-9,
+the same statuses, iteration counts and chosen arms. Also: an unknown value is a ValueError
+naming the variable and the allowed values; ``simd`` under ``NUMBA_DISABLE_JIT=1`` or when
+the backend fails to build falls back to the plain kernel with a RuntimeWarning.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import pytest
 
 from helpers import random_spd
 from oacmab.update import _kernel, laplace
+from test_compiled_layer import cpu_problems
 
 TESTS = Path(__file__).resolve().parent
 SRC = TESTS.parent / "src"
@@ -38,7 +39,6 @@ MODE_TOL = 1e-9
 def backend_results() -> dict[str, np.ndarray]:
     """The kernel's results on the seeded problems of the module docstring, as flat arrays;
     ``kernel`` holds the name of the kernel in use."""
-    from oacmab import GaussianMixture, expected_free_energy, laplace_update, preference_vector
     from oacmab.update import solve_logits
 
     rng = np.random.default_rng(31)
@@ -56,21 +56,7 @@ def backend_results() -> dict[str, np.ndarray]:
         key = f"F{n_labels}s{scale}"
         out.update({f"{key}_z": sol.z, f"{key}_sz": sol.sz, f"{key}_status": sol.status})
         out.update({f"{key}_log_ev": sol.log_evidence, f"{key}_kl": sol.kl})
-    n_ctx, n_labels = 3, 12
-    d = n_ctx * n_labels
-    means = rng.normal(size=(20, d))
-    covs = np.array([random_spd(rng, d, 0.5) for _ in range(20)])
-    res = laplace_update(means, covs, rng.normal(size=(20, n_ctx)), rng.integers(0, 12, 20))
-    out.update(upd_mean=res.mean, upd_cov=res.cov, upd_log_ev=res.log_evidence)
-    for t in range(3):
-        beliefs = []
-        for m in (1, 2, 3, 4):
-            mix_means = rng.normal(0.5, 0.5, size=(m, d))
-            mix_covs = np.array([random_spd(rng, d, 0.5) for _ in range(m)])
-            beliefs.append(GaussianMixture(rng.dirichlet(np.ones(m)), mix_means, mix_covs))
-        xs = rng.integers(0, 3, size=(4, n_ctx)).astype(float)
-        xs[~xs.any(axis=1), 0] = 1.0
-        out[f"efe{t}"] = np.asarray(expected_free_energy(beliefs, xs, preference_vector(12, t)))
+    out.update(cpu_problems())  # EFE decisions, Laplace updates (and reductions)
     return out
 
 
@@ -105,7 +91,7 @@ def test_simd_backend_agrees_with_the_plain_kernel(tmp_path: Path) -> None:
     for key, ref in plain.items():
         got = simd[key]
         assert got.shape == ref.shape, key
-        if key.endswith("_status"):
+        if key.endswith("_status") or key == "iters":
             np.testing.assert_array_equal(got, ref, err_msg=key)
             continue
         tol = RTOL if key.startswith("efe") or key.endswith(("log_ev", "_kl")) else MODE_TOL

@@ -5,7 +5,8 @@ the environment variable ``OACMAB_KERNEL=simd`` before :mod:`oacmab` is imported
 :mod:`oacmab.update.laplace` use this one instead: the kernel of revision ``0eda775``, written
 with explicit 16-wide LLVM vectors (:mod:`._simd`: ``vload``/``vstore``, fused multiply-adds,
 polynomial ``exp``/``log``, reciprocal square roots), which on an AVX-512 host takes about
-0.6 times as long per decision as the plain kernel (``docs/performance.md``, 'Backends').
+half as long per decision as the plain kernel, and twice as long when compiled for a CPU
+without AVX/FMA (``docs/performance.md``, 'Backends').
 Where it cannot run (``NUMBA_DISABLE_JIT=1``: its LLVM intrinsics have no Python form; or its
 compilation fails) the plain kernel is used with a :class:`RuntimeWarning` saying why.
 
@@ -16,8 +17,9 @@ compares with the plain kernel: log evidences, KLs and EFEs within 1e-12 relativ
 statuses and chosen arms.
 
 Cache caveat: the compiled functions of :mod:`._kernel` inline those of :mod:`._lanes` and
-:mod:`._simd`, and Numba's cache checks only the timestamp of the cached function's own file;
-after editing ``_lanes.py`` or ``_simd.py``, clear the cache (or touch ``_kernel.py``).
+:mod:`._simd` and freeze the solver constants of the plain kernel, and Numba's cache checks
+only the timestamp of the cached function's own file; after editing ``_lanes.py``,
+``_simd.py`` or those constants, clear the cache (or touch ``simd/_kernel.py``).
 """
 
 from ._kernel import LANES, laplace_logits_kernel

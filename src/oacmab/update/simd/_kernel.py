@@ -38,7 +38,22 @@ import numpy as np
 from numba import njit
 
 from ..._validate import FloatArray, IntArray
-from ..result import LaplaceStatus
+
+# The solver's constants and status codes are the plain kernel's (one definition of when a
+# solve has converged).
+from .._kernel import (
+    _ARMIJO,
+    _CONVERGED,
+    _DEGENERATE,
+    _HESSIAN_NOT_PD,
+    _MAX_BACKTRACK,
+    _MAX_ITER,
+    _PRECISION_LIMITED,
+    _PRIOR_NOT_PD,
+    _RESIDUAL,
+    _ROUNDING,
+    _ROUNDING_STEPS,
+)
 from . import _lanes as ln
 from ._simd import (
     RUNTIME_FREE,
@@ -56,26 +71,8 @@ from ._simd import (
     where_lt,
 )
 
-# Sufficient-decrease constant of the Armijo test. It must be < 1/2 to let Newton take full
-# steps near the mode; a small one (1e-4) let Newton oscillate between two points for
-# hundreds of steps on broad priors, so it is 1/4 (Boyd & Vandenberghe suggest 0.01-0.3).
-_ARMIJO = 0.25
-_MAX_BACKTRACK = 60
-#: Relative rounding error allowed in comparisons of the objective (a few ulps per term).
-_ROUNDING = 16 * 2.220446049250313e-16
-#: Newton steps at the rounding level of the objective after which the solve has converged.
-_ROUNDING_STEPS = 4
-#: Relative residual of the optimality condition accepted when Newton runs out of iterations.
-_RESIDUAL = 1e-8
 #: Problems in flight at once (rounded up to whole SIMD vectors).
 LANES = 16
-
-_CONVERGED = int(LaplaceStatus.CONVERGED)
-_PRECISION_LIMITED = int(LaplaceStatus.PRECISION_LIMITED)
-_DEGENERATE = int(LaplaceStatus.DEGENERATE)
-_MAX_ITER = int(LaplaceStatus.MAX_ITER)
-_PRIOR_NOT_PD = int(LaplaceStatus.PRIOR_NOT_PD)
-_HESSIAN_NOT_PD = int(LaplaceStatus.HESSIAN_NOT_PD)
 
 # Rows of the Newton lane state. vec (_N_VEC, n, L): vectors per lane; st (_N_ST, L): scalars
 # per lane; cnt (_N_CNT, L): integers per lane.
@@ -1105,26 +1102,10 @@ def laplace_logits_kernel(
     want_cov: bool,
     n_lanes: int,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, IntArray, np.ndarray]:
-    """Batched logit-space Laplace solves.
-
-    Parameters
-    ----------
-    m0 : (P, F) logit prior means; s0 : (P, F, F) logit prior covariances (lower triangle
-    read); degenerate : (P,) bool, True where ``x = 0`` (the prior is returned, ``C = 1/F``).
-    prior_index : (B,) index into the P priors of each problem; labels : (B,) in 0..F-1.
-    warm : (B,) bool: problem b starts from the mode displacement ``z* - m0`` of problem b - 1
-    (when that one converged; similar priors converge in fewer steps), else from ``m0``.
-    tol : step tolerance (relative to 1 + |z|_inf); max_iter : Newton iteration cap;
-    want_cov : fill ``sz`` (else it is empty: the EFE needs only its trace and log-determinant);
-    n_lanes : problems in flight at once (>= 1; the results do not depend on it).
-
-    Returns
-    -------
-    z : (B, F) modes; sz : (B, F, F) Laplace covariances (or (0, F, F)); p0 : (P, F, F) prior
-    precisions (identity where degenerate); log_evidence : (B,); kl : (B,)
-    KL(N(z, sz) || N(m0, s0)); iterations : (B,) Newton iterations used;
-    status : (B,) int8 codes of :class:`LaplaceStatus`.
-    """
+    """Batched logit-space Laplace solves: the parameters and returns of the plain kernel's
+    :func:`oacmab.update._kernel.laplace_logits_kernel` (m0 (P, F), s0 (P, F, F), degenerate
+    (P,), prior_index, labels, warm (B,); z (B, F), sz (B, F, F) or (0, F, F), p0 (P, F, F),
+    log_evidence, kl, iterations, status (B,)); ``n_lanes`` is rounded up to whole vectors."""
     n_prob = labels.shape[0]
     n = m0.shape[1]
     lanes = ln.lane_count(min(n_lanes, max(n_prob, m0.shape[0])))
