@@ -14,7 +14,7 @@ Its entry point :func:`laplace_logits_kernel` has the plain kernel's signature a
 ``LANES`` is its own lane count. Cross-check: ``tests/test_simd_backend.py`` runs it in a
 subprocess with ``OACMAB_KERNEL=simd`` on random Laplace problems and EFE decisions and
 compares with the plain kernel: log evidences, KLs and EFEs within 1e-12 relative, the same
-statuses and chosen arms.
+statuses, iteration counts and chosen arms.
 
 Cache caveat: the compiled functions of :mod:`._kernel` inline those of :mod:`._lanes` and
 :mod:`._simd` and freeze the solver constants of the plain kernel, and Numba's cache checks
