@@ -67,15 +67,31 @@ def test_a_config_beyond_the_domain_is_refused_naming_the_field(tmp_path: Path) 
     assert not (tmp_path / "out").exists()
 
 
-def test_an_update_that_would_leave_a_broken_belief_is_refused_and_the_belief_kept() -> None:
+def test_an_update_that_would_leave_a_broken_belief_is_refused_and_the_belief_kept(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import dataclasses
+
+    from oacmab.fusion import NaiveFusion
+
     agent = Agent(np.ones((2, 2)), 3, 0, ThompsonSampling())
-    before = agent.beliefs
-    bad = GaussianMixture.unchecked(
-        np.ones(1), np.zeros((1, 6)), -np.eye(6)[None]
-    )  # what a broken update would return
-    with pytest.raises(ConvergenceError, match="positive definite"):
-        agent._replace(0, bad)
-    assert agent.beliefs is before
+    before = [(b.weights.copy(), b.means.copy(), b.covs.copy()) for b in agent.beliefs]
+    counts = agent.counts.copy()
+    combine = NaiveFusion.combine
+
+    def broken(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        fused = combine(self, *args, **kwargs)  # what a broken update would return
+        return dataclasses.replace(fused, covs=-fused.covs)
+
+    monkeypatch.setattr(NaiveFusion, "combine", broken)
+    with pytest.raises(ConvergenceError, match=r"site 0 .*positive definite"):
+        agent.observe(0, 1)
+    monkeypatch.undo()
+    for (w, m, c), b in zip(before, agent.beliefs, strict=True):
+        np.testing.assert_array_equal(b.weights, w)
+        np.testing.assert_array_equal(b.means, m)
+        np.testing.assert_array_equal(b.covs, c)
+    np.testing.assert_array_equal(agent.counts, counts)
     agent.select(np.random.default_rng(0))
 
 

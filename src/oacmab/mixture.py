@@ -203,18 +203,18 @@ class MixtureBatch:
     ``M``, the largest mixand count held; a belief of ``n < M`` mixands has ``M - n`` pads of
     weight 0 after its mixands, copies of its mixand 0 (so every covariance stays SPD).
 
-    Attributes
-    ----------
-    weights : array (*B, M)
-        Mixand weights, 0 on the pads.
-    means : array (*B, M, d)
-    covs : array (*B, M, d, d)
-    n_mix : int array (*B,)
-        Mixands of each belief (``>= 1``).
-
     The arrays are owned by the batch and updated in place by :meth:`put` (the batch steps of
     :mod:`oacmab.batch` donate their input state, as JAX donates buffers); :meth:`mixture`
     returns copies.
+
+    Attributes
+    ----------
+    weights : array (B..., M)
+        Mixand weights, 0 on the pads.
+    means : array (B..., M, d)
+    covs : array (B..., M, d, d)
+    n_mix : int array (B...)
+        Mixands of each belief (``>= 1``).
     """
 
     weights: FloatArray

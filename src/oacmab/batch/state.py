@@ -57,6 +57,9 @@ class AgentModel:
 class AgentState:
     """What R agents over K sites have learned, run axis first.
 
+    The steps donate their input: its arrays are updated in place and belong to the result
+    (as JAX donates buffers); :meth:`copy` keeps a state that later steps do not touch.
+
     Attributes
     ----------
     beliefs : MixtureBatch (R, K)
@@ -78,9 +81,6 @@ class AgentState:
         one anonymous source with the fusion rule's FP.
     true_psi : (R, K) or None
         The true :math:`\\psi_k` in force (simulations; the oracle reads it).
-
-    The steps donate their input: its arrays are updated in place and belong to the result
-    (as JAX donates buffers); :meth:`copy` keeps a state that later steps do not touch.
     """
 
     beliefs: MixtureBatch
