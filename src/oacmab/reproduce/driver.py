@@ -436,10 +436,11 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
             data[name] = dynamic.load(d, name)
             paths += dynamic.draw(name, data[name], figdir)
             continue
-        if EXPERIMENTS[name].kind == "structure":  # its own report: structure.md
+        if EXPERIMENTS[name].kind == "structure":  # its own report, structure.md; guide rows
             from . import structure
 
-            structure.write(out, structure.load(d))
+            data[name] = structure.load(d)
+            structure.write(out, data[name])
             continue
         if name == POSTERIOR:
             details = json.loads((d / "details.json").read_text())

@@ -11,7 +11,10 @@ effect).
 
 A family is data: a name, what it covers, and a function from the loaded results to its rows
 (each a label and one row per agent and run, every agent on the same runs). Another study
-adds its families by appending to :data:`FAMILIES`.
+adds its families by appending to :data:`FAMILIES`: the structure study
+(:mod:`oacmab.reproduce.structure`) adds one per family of its own
+(:data:`STRUCTURE_FAMILIES`), whose table also heads ``structure.md``
+(:func:`decision_table`, the one code path of best, runner-up and verdicts).
 """
 
 from __future__ import annotations
@@ -21,11 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
-from ..analysis import HolmFamily, final_regret, paired_comparison, paired_runs, standard_error
-from .markdown import p_value
+from ..analysis import HolmFamily, final_regret, paired_comparison, paired_runs
+from . import structure
+from .markdown import mean_ci, p_value
 
 Data = dict[str, Any]
 
@@ -108,6 +111,28 @@ def _preference_rows(data: Data) -> list[Row]:
     return out
 
 
+def _structure_rows(fam: structure.Family) -> Callable[[Data], list[Row]]:
+    """The row of structure family ``fam``: every agent of every variant (run r of each faces
+    the same world), the paper's agents (:func:`oacmab.reproduce.structure.paper_agents`)."""
+
+    def rows(data: Data) -> list[Row]:
+        finals = data["structure"]["finals"]
+        if finals.empty:
+            return []
+        sel = finals[finals.family == fam.name]
+        if sel.empty:
+            return []
+        label = f"K = {fam.scenario['n_sites']:,}"
+        return [Row(label, sel[["agent", "run", "regret"]], structure.paper_agents(fam))]
+
+    return rows
+
+
+#: The structure study's families (``oacmab reproduce structure``), one row each.
+STRUCTURE_FAMILIES: list[Family] = [
+    Family(f.name, structure.NAME, f.description, _structure_rows(f)) for f in structure.FAMILIES
+]
+
 #: The scenario families of the guide, in table order.
 FAMILIES: list[Family] = [
     Family(
@@ -140,64 +165,70 @@ FAMILIES: list[Family] = [
         "the preferred label switches every 20 (T = 100) or 50 (T = 200) steps, FP 0.2",
         _preference_rows,
     ),
+    *STRUCTURE_FAMILIES,
 ]
 
 
-def _mean_ci(x: np.ndarray) -> str:
-    from scipy import stats
+def _table(families: list[Family], data: Data, holm: HolmFamily) -> list[str]:
+    """One pass over the rows of ``families``: their comparisons taken by ``holm``."""
+    lines = [
+        "| family | case | runs | best agent: final regret [95 % CI] | runner-up | "
+        "paper's agents against the best (diff; Holm p: t, Wilcoxon; MDE): verdict |",
+        "| --- | --- | ---: | --- | --- | --- |",
+    ]
+    for fam in families:
+        if fam.experiment not in data:
+            lines.append(f"| {fam.name} | _not run_ (`{fam.experiment}`) | | | | |")
+            continue
+        for row in fam.rows(data):
+            means = row.finals.groupby("agent").regret.mean().sort_values()
+            best, runner = str(means.index[0]), str(means.index[1])
+            xb = row.finals[row.finals.agent == best].regret.to_numpy()
+            tests = [
+                paired_comparison(
+                    *paired_runs(row.finals, agent, best),
+                    "less",
+                    label=f"{fam.name}, {row.label}: {agent} vs {best}",
+                    names=(agent, best),
+                )
+                for agent in row.paper
+                if agent != best and agent in means.index
+            ]
+            verdicts = [
+                f"{t.a}: {t.diff_mean:+.2f}; p {p_value(t.p_t2_holm)}, "
+                f"{p_value(t.p_rank2_holm)}; MDE {t.mde:.2f}: {t.verdict()}"
+                for t in holm.take(tests)
+            ]
+            verdicts += [f"{a}: is the best" for a in row.paper if a == best]
+            lines.append(
+                f"| {fam.name} | {row.label} | {xb.size} | {best}: {mean_ci(xb)} | "
+                f"{runner}: {means[runner]:.2f} | {'; '.join(verdicts)} |"
+            )
+    return lines
 
-    se = standard_error(x)
-    if not np.isfinite(se):
-        return f"{x.mean():.2f}"
-    half = float(stats.t.ppf(0.975, x.size - 1)) * se
-    return f"{x.mean():.2f} [{x.mean() - half:.2f}, {x.mean() + half:.2f}]"
+
+def decision_table(families: list[Family], data: Data) -> tuple[list[str], int]:
+    """The decision table of ``families`` from the loaded results ``data`` and the number of
+    its comparisons, Holm-adjusted together (two passes over the rows)."""
+    holm = HolmFamily()
+    _table(families, data, holm)
+    holm.adjust()
+    return _table(families, data, holm), holm.size
+
+
+#: How the table's verdicts are read; guide.md and structure.md say it alike.
+VERDICTS = (
+    "Verdicts: *supported* would mean the paper's agent beats the best; *contradicted*: it is "
+    "significantly worse; *not detectable*: the runs cannot tell them apart (MDE: the "
+    "difference the t test would find with 80 % power). A verdict other than not detectable "
+    "needs both Holm-adjusted p-values, the paired t test's and the Wilcoxon signed-rank "
+    "test's (shown in that order), below 0.05."
+)
 
 
 def guide_lines(data: Data) -> list[str]:
-    """The lines of guide.md from the loaded results ``data`` (two passes: Holm over the
-    guide)."""
-    family = HolmFamily()
-
-    def table() -> list[str]:
-        lines = [
-            "| family | case | runs | best agent: final regret [95 % CI] | runner-up | "
-            "paper's agents against the best (diff, Holm p, MDE): verdict |",
-            "| --- | --- | ---: | --- | --- | --- |",
-        ]
-        for fam in FAMILIES:
-            if fam.experiment not in data:
-                lines.append(f"| {fam.name} | _not run_ (`{fam.experiment}`) | | | | |")
-                continue
-            for row in fam.rows(data):
-                means = row.finals.groupby("agent").regret.mean().sort_values()
-                best, runner = str(means.index[0]), str(means.index[1])
-                xb = row.finals[row.finals.agent == best].regret.to_numpy()
-                tests = [
-                    paired_comparison(
-                        *paired_runs(row.finals, agent, best),
-                        "less",
-                        label=f"{fam.name}, {row.label}: {agent} vs {best}",
-                        names=(agent, best),
-                    )
-                    for agent in row.paper
-                    if agent != best and agent in means.index
-                ]
-                tests = family.take(tests)
-                verdicts = [
-                    f"{t.a}: {t.diff_mean:+.2f}, p {p_value(t.p_t2_holm)}, MDE {t.mde:.2f}: "
-                    f"{t.verdict()}"
-                    for t in tests
-                ]
-                verdicts += [f"{a}: is the best" for a in row.paper if a == best]
-                lines.append(
-                    f"| {fam.name} | {row.label} | {xb.size} | {best}: {_mean_ci(xb)} | "
-                    f"{runner}: {means[runner]:.2f} | {'; '.join(verdicts)} |"
-                )
-        return lines
-
-    table()
-    family.adjust()
-    rows = table()
+    """The lines of guide.md from the loaded results ``data`` (Holm over the guide)."""
+    rows, size = decision_table(FAMILIES, data)
     return [
         "# Which method to fly",
         "",
@@ -206,11 +237,10 @@ def guide_lines(data: Data) -> list[str]:
         "agent of lowest mean final regret with its 95 % t interval, the runner-up's mean, and "
         "the paper's agents (AIF and TS; with PSDA where reports arrive) against the best, "
         "paired over the same runs (paired t and Wilcoxon tests, two-sided, Holm-adjusted over "
-        f"the {family.size} comparisons of this guide). Verdicts: *supported* would mean the "
-        "paper's agent beats the best; *contradicted*: it is significantly worse; *not "
-        "detectable*: the runs cannot tell them apart (MDE: the difference the t test would "
-        "find with 80 % power). Agents: `<policy>/<fusion>`, `none` without reports, `psda` "
-        "with PSDA fusion.",
+        f"the {size} comparisons of this guide). {VERDICTS} Agents: `<policy>/<fusion>`, "
+        "`none` without reports, `psda` with PSDA fusion; in the structure study's families "
+        "(`oacmab reproduce structure`, structure.md) `<policy>[variant]/<fusion>`, plain names "
+        "being the paper's per-site beliefs with Laplace updates.",
         "",
         "Families: " + "; ".join(f"**{f.name}**: {f.covers}" for f in FAMILIES) + ".",
         "",

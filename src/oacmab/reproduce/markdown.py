@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 #: p-values below this are written ``< 1e-4`` where a table asks for a floor.
 P_FLOOR = 1e-4
 
@@ -21,3 +23,17 @@ def p_value(p: float, floor: bool = False) -> str:
     if floor and p < P_FLOOR:
         return f"< 1e{round(math.log10(P_FLOOR))}"
     return f"{p:.2g}"
+
+
+def mean_ci(x: np.ndarray) -> str:
+    """``"12.34 [11.02, 13.66]"``: the mean of the sample ``x`` (n,) with its 95 % t interval;
+    the mean alone where the interval is undefined (fewer than 2 values, or no spread)."""
+    from scipy import stats
+
+    from ..analysis import standard_error
+
+    se = standard_error(x)
+    if x.size < 2 or not np.isfinite(se):
+        return f"{x.mean():.2f}"
+    half = float(stats.t.ppf(0.975, x.size - 1)) * se
+    return f"{x.mean():.2f} [{x.mean() - half:.2f}, {x.mean() + half:.2f}]"

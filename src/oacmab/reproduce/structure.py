@@ -13,7 +13,8 @@ family                    what changes (C = 3, F = 4, T = 100, reports at FP 0.3
 ``hierarchical``          :math:`\Theta_k = \Theta_0 + 0.25\,E_k` (K = 20)
 ``drift``                 independent sites (K = 10), x_c redrawn per element w.p. 0.2 a step
 ``K100``, ``K1000``       one shared :math:`\Theta`, K = 100 and 1,000 sites: more sites than
-                          steps (K1000: mixtures capped at 3 mixands)
+                          steps (K1000: mixtures capped at 3 mixands, without IDS and
+                          MABWiser: :data:`K1000_LEFT_OUT`)
 ``confusion``             K = 5; one reporter, FP 0.4, whose wrong reports swap labels 0<->1,
                           2<->3 (a permutation: the preferred label's reports go to label 1)
 ``favourite``             K = 5; one reporter, FP 0.4, whose wrong reports all say label 0
@@ -28,6 +29,12 @@ with Laplace, the paper's; ``shared``; ``vbis``; the reporter models), all in on
 so run r of every variant faces the same sites, outcomes and reports (common random numbers)
 and comparisons are paired by run. An agent of variant v is named ``<policy>[v]/<fusion>``
 (``aif[shared]/psda``); the per-site agents keep their plain names.
+
+Every family runs every agent of the baselines issue (:data:`POLICIES`) where its question
+needs them: the sites' families (shared, hierarchical, drift, K100, K1000) all of them, the
+reporter and update families the belief policies whose fusion or update they vary. Its
+summary is its rows of ``guide.md`` (:data:`oacmab.reproduce.guide.STRUCTURE_FAMILIES`): the
+best agent of each family against the paper's (:func:`paper_agents`).
 
 Every claim says "a's final regret is below b's", tested by a paired t test and a Wilcoxon
 signed-rank test, two-sided, with Holm's correction within each claim group of a family; its
@@ -45,9 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
-from scipy import stats
 
 from ..analysis import (
     NOT_DETECTABLE,
@@ -56,25 +61,32 @@ from ..analysis import (
     holm_family,
     paired_comparison,
     paired_runs,
-    standard_error,
 )
 from ..analysis.inference import POWER
 from .experiments import SweepRunner
-from .markdown import p_value
+from .markdown import mean_ci, p_value
 
 NAME = "structure"
 
-#: Every agent's policy, declared once (the count-based ones read only the report-weighted
-#: counts; add further policies here and every family runs them).
-#: (the count-based baselines dts, bucb and klucb included; ids and mabwiser left out for their
-#: cost per decision at K = 1,000)
-POLICIES = ("aif", "ts", "ucb", "egreedy", "softmax", "dts", "bucb", "klucb")
 #: The policies that decide from the beliefs, so that a shared or VB-IS belief changes them.
 BELIEF_POLICIES = ("aif", "ts")
-#: The count-based policies (they ignore the contexts).
-COUNT_POLICIES = tuple(p for p in POLICIES if p not in BELIEF_POLICIES)
-#: The paper's agent, whose verdict against each family's best agent is reported.
-PAPER_AGENT = "aif/psda"
+#: The count-based policies (they read only the report-weighted counts and ignore the
+#: contexts).
+COUNT_POLICIES = ("ucb", "egreedy", "softmax", "dts", "bucb", "klucb")
+#: The baselines issue's other agents: information-directed sampling on the per-site Laplace
+#: beliefs and MABWiser's LinUCB (an external library's learner over the sites' contexts).
+#: Not run at K = 1,000 (:data:`K1000_LEFT_OUT`).
+OTHER_POLICIES = ("ids", "mabwiser")
+#: Every agent's policy, declared once (add further policies here and every family runs them).
+POLICIES = BELIEF_POLICIES + COUNT_POLICIES + OTHER_POLICIES
+#: The policies the K = 1,000 family leaves out, with their measured cost per decision there
+#: (K = 1,000, C = 3, F = 4, T = 100, one core): at 30 runs IDS (its pairs of sites and its
+#: posterior draws grow as K^2) would take about 3,700 s and MABWiser (a refit of 1,000 ridge
+#: regressions each decision) about 1,500 s, against 488 s for the whole study.
+K1000_LEFT_OUT = {"ids": 1.25, "mabwiser": 0.50}
+#: The paper's agents (per-site beliefs, Laplace updates, PSDA), whose verdicts against each
+#: family's best agent guide.md and structure.md report (:func:`paper_agents`).
+PAPER_AGENTS = ("aif/psda", "ts/psda")
 
 _SITES = {"n_context": 3, "n_labels": 4}
 _FP = 0.3
@@ -128,7 +140,7 @@ def _agents(policies: tuple[str, ...], fusions: tuple[str, ...]) -> tuple[str, .
 
 
 def _model_claims(fusion: str) -> tuple[tuple[str, str, str], ...]:
-    """A shared belief beats per-site beliefs, and beats the count-based policies."""
+    """A shared belief beats per-site beliefs, the count-based policies, IDS and MABWiser."""
     out = [
         ("shared belief vs per-site", f"{p}[shared]/{fusion}", f"{p}/{fusion}")
         for p in BELIEF_POLICIES
@@ -137,6 +149,11 @@ def _model_claims(fusion: str) -> tuple[tuple[str, str, str], ...]:
         ("shared belief vs count-based", f"{p}[shared]/{fusion}", f"{c}/{fusion}")
         for p in BELIEF_POLICIES
         for c in COUNT_POLICIES
+    ]
+    out += [
+        ("shared belief vs IDS and MABWiser", f"{p}[shared]/{fusion}", f"{c}/{fusion}")
+        for p in BELIEF_POLICIES
+        for c in OTHER_POLICIES
     ]
     return tuple(out)
 
@@ -158,7 +175,8 @@ def _shared_family(name: str, description: str, scenario: dict[str, Any]) -> Fam
         (
             Variant(
                 "per-site",
-                _agents(BELIEF_POLICIES, ("psda", "none")) + _agents(COUNT_POLICIES, ("psda",)),
+                _agents(BELIEF_POLICIES, ("psda", "none"))
+                + _agents(COUNT_POLICIES + OTHER_POLICIES, ("psda",)),
             ),
             Variant("shared", _agents(BELIEF_POLICIES, ("psda",)), {"sharing": "shared"}),
         ),
@@ -204,6 +222,11 @@ FAMILIES: tuple[Family, ...] = (
             ("contextual vs count-based", f"{p}/psda", f"{c}/psda")
             for p in BELIEF_POLICIES
             for c in COUNT_POLICIES
+        )
+        + tuple(
+            ("contextual vs IDS and MABWiser", f"{p}/psda", f"{c}/psda")
+            for p in BELIEF_POLICIES
+            for c in OTHER_POLICIES
         ),
     ),
     _shared_family(
@@ -213,21 +236,22 @@ FAMILIES: tuple[Family, ...] = (
     ),
     Family(
         "K1000",
-        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands",
+        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands; "
+        + ", ".join(f"{p} not run ({s:.2f} s a decision)" for p, s in K1000_LEFT_OUT.items()),
         {**_SITES, "n_sites": 1000, "theta_sharing": "shared"},
         {"fp_rate": _FP},
         (
-            Variant("per-site", ("ts/psda", *_agents(COUNT_POLICIES, ("psda",)))),
+            Variant(
+                "per-site",
+                _agents(
+                    BELIEF_POLICIES
+                    + tuple(p for p in COUNT_POLICIES + OTHER_POLICIES if p not in K1000_LEFT_OUT),
+                    ("psda",),
+                ),
+            ),
             Variant("shared", _agents(BELIEF_POLICIES, ("psda",)), {"sharing": "shared"}),
         ),
-        (
-            ("shared belief vs per-site", "ts[shared]/psda", "ts/psda"),
-            *(
-                ("shared belief vs count-based", f"{p}[shared]/psda", f"{c}/psda")
-                for p in BELIEF_POLICIES
-                for c in COUNT_POLICIES
-            ),
-        ),
+        tuple(c for c in _model_claims("psda") if c[2].partition("/")[0] not in K1000_LEFT_OUT),
         reducer={"runnalls": {"max_components": 3}},
     ),
     _reporter_family(
@@ -273,6 +297,13 @@ FAMILY_NAMES = tuple(f.name for f in FAMILIES)
 
 def family(name: str) -> Family:
     return next(f for f in FAMILIES if f.name == name)
+
+
+def paper_agents(fam: Family) -> tuple[str, ...]:
+    """The paper's agents in ``fam``: :data:`PAPER_AGENTS`, in the reliability family those
+    told each reporter's true FP (``[true]``: the paper's PSDA knows the FP)."""
+    variant = "true" if fam.name == "reliability" else "per-site"
+    return tuple(tagged(a, variant) for a in PAPER_AGENTS)
 
 
 def sweep_config(
@@ -439,50 +470,12 @@ def claim_tests(finals: pd.DataFrame, fam: Family) -> list[tuple[str, Comparison
     return out
 
 
-def _ci(x: np.ndarray) -> str:
-    se = standard_error(x)
-    if x.size < 2 or not np.isfinite(se):
-        return f"{x.mean():.2f}"
-    half = float(stats.t.ppf(0.975, x.size - 1)) * se
-    return f"{x.mean():.2f} [{x.mean() - half:.2f}, {x.mean() + half:.2f}]"
-
-
-def guide_rows(data: dict[str, Any]) -> list[dict[str, str]]:
-    """One row per family for ``guide.md``: the best agent (lowest mean final regret) with its
-    mean and 95% interval, the runner-up, and the paper's agent's verdict against the best."""
-    finals = data["finals"]
-    out = []
-    for fam in FAMILIES:
-        rows = finals[finals.family == fam.name]
-        if rows.empty:
-            continue
-        means = rows.groupby("agent").regret.mean().sort_values()
-        best, second = means.index[0], means.index[1] if len(means) > 1 else ""
-        paper = PAPER_AGENT if PAPER_AGENT in means.index else ""
-        row = {
-            "family": fam.name,
-            "best": best,
-            "regret": _ci(rows[rows.agent == best].regret.to_numpy()),
-            "runner-up": second,
-            "paper": paper,
-            "verdict": "",
-        }
-        if paper and paper != best:
-            xa, xb = paired_runs(rows, best, paper)
-            claimed = holm_family([paired_comparison(xa, xb, "less", names=(best, paper))])[0]
-            row["verdict"] = f"{best} < {paper}: {verdict(claimed)}"
-        elif paper:
-            row["verdict"] = "the paper's agent is the best"
-        out.append(row)
-    return out
-
-
 def _regret_table(rows: pd.DataFrame) -> list[str]:
     lines = ["| agent | final regret, mean [95% CI] | n |", "| --- | ---: | ---: |"]
     order = rows.groupby("agent").regret.mean().sort_values().index
     for agent in order:
         x = rows[rows.agent == agent].regret.to_numpy()
-        lines.append(f"| {agent} | {_ci(x)} | {x.size} |")
+        lines.append(f"| {agent} | {mean_ci(x)} | {x.size} |")
     return lines
 
 
@@ -528,7 +521,9 @@ def _reliability_section(data: dict[str, Any]) -> list[str]:
             err_new = (new[common] - truth[name]).abs().to_numpy()
             err_old = (old[common] - truth[name]).abs().to_numpy()
             tests.append(paired_comparison(err_new, err_old, "less", names=("em", "learned")))
-            cells.append((name, fp, _ci(old[common].to_numpy()), _ci(new[common].to_numpy())))
+            cells.append(
+                (name, fp, mean_ci(old[common].to_numpy()), mean_ci(new[common].to_numpy()))
+            )
         if not tests:
             continue
         for (name, fp, old_s, new_s), c in zip(cells, holm_family(tests), strict=True):
@@ -560,7 +555,10 @@ def _cost_section(meta: dict[str, Any]) -> list[str]:
 
 def write(out: Path, data: dict[str, Any]) -> Path:
     """Write ``out/structure.md`` from :func:`load`'s data."""
+    from .guide import STRUCTURE_FAMILIES, VERDICTS, decision_table
+
     meta, finals = data["meta"], data["finals"]
+    summary, n_summary = decision_table(STRUCTURE_FAMILIES, {NAME: data})
     lines = [
         "# Scenarios where the model matters (issue 21)",
         "",
@@ -578,15 +576,12 @@ def write(out: Path, data: dict[str, Any]) -> Path:
         "",
         "## Summary: which method to fly",
         "",
-        "| family | best agent | final regret [95% CI] | runner-up "
-        "| the paper's agent (aif/psda) |",
-        "| --- | --- | ---: | --- | --- |",
+        "These are the structure study's rows of guide.md (the same code, "
+        "`oacmab.reproduce.guide.decision_table`), with Holm's correction over the "
+        f"{n_summary} comparisons of this table. {VERDICTS}",
+        "",
+        *summary,
     ]
-    rows = guide_rows(data)
-    for r in rows:
-        lines.append(
-            f"| {r['family']} | {r['best']} | {r['regret']} | {r['runner-up']} | {r['verdict']} |"
-        )
     wins: list[str] = []
     losses: list[str] = []
     unknown: list[str] = []
@@ -628,8 +623,8 @@ __all__ = [
     "Variant",
     "claim_tests",
     "final_regrets",
-    "guide_rows",
     "load",
+    "paper_agents",
     "run",
     "sweep_config",
     "tagged",
