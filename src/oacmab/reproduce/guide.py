@@ -5,9 +5,10 @@ the family: a site count, an FP rate, a switching variant, ...), the agent of lo
 final regret, its mean with the 95 % t interval, the runner-up, and the verdict of the
 paper's agents (AIF and TS) against the best: the paired comparison of the claim that the
 paper's agent is lower (the paper's thesis), Holm-adjusted over every comparison of the
-guide; "supported" would mean it beats the best, "contradicted" that it is significantly
-worse, "not detectable" that the runs cannot tell them apart (with the minimum detectable
-effect).
+guide, with both adjusted two-sided p-values (paired t, Wilcoxon signed-rank: a verdict other
+than "not detectable" needs both below 0.05); "supported" would mean it beats the best,
+"contradicted" that it is significantly worse, "not detectable" that the runs cannot tell
+them apart (with the minimum detectable effect).
 
 A family is data: a name, what it covers, and a function from the loaded results to its rows
 (each a label and one row per agent and run, every agent on the same runs). Another study
