@@ -13,7 +13,8 @@ import pandas as pd
 from scipy import stats
 
 from oacmab.reproduce import structure
-from oacmab.reproduce.guide import STRUCTURE_FAMILIES, decision_table, guide_lines
+from oacmab.reproduce.decision import decision_table
+from oacmab.reproduce.guide import guide_lines
 from oacmab.reproduce.markdown import p_value
 
 N = 10
@@ -78,7 +79,7 @@ def _rows(lines: list[str]) -> dict[str, str]:
 
 
 def test_structure_family_rows_as_a_hand_computation_says() -> None:
-    lines, size = decision_table(STRUCTURE_FAMILIES, {structure.NAME: _data()})
+    lines, size = decision_table(structure.GUIDE_FAMILIES, {structure.NAME: _data()})
     rows = _rows(lines)
     assert set(rows) == {"shared", "vbis"}  # families without stored runs give no row
     assert size == 2  # shared: aif/psda and ts/psda against the best; vbis: none (best)

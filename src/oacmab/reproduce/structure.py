@@ -33,7 +33,7 @@ and comparisons are paired by run. An agent of variant v is named ``<policy>[v]/
 Every family runs every agent of the baselines issue (:data:`POLICIES`) where its question
 needs them: the sites' families (shared, hierarchical, drift, K100, K1000) all of them, the
 reporter and update families the belief policies whose fusion or update they vary. Its
-summary is its rows of ``guide.md`` (:data:`oacmab.reproduce.guide.STRUCTURE_FAMILIES`): the
+summary is its rows of ``guide.md`` (:data:`GUIDE_FAMILIES`): the
 best agent of each family against the paper's (:func:`paper_agents`).
 
 Every claim says "a's final regret is below b's", tested by a paired t test and a Wilcoxon
@@ -63,6 +63,8 @@ from ..analysis import (
     paired_runs,
 )
 from ..analysis.inference import POWER
+from .decision import VERDICTS, Data, Row, decision_table
+from .decision import Family as GuideFamily
 from .experiments import SweepRunner
 from .markdown import mean_ci, p_value
 
@@ -304,6 +306,29 @@ def paper_agents(fam: Family) -> tuple[str, ...]:
     told each reporter's true FP (``[true]``: the paper's PSDA knows the FP)."""
     variant = "true" if fam.name == "reliability" else "per-site"
     return tuple(tagged(a, variant) for a in PAPER_AGENTS)
+
+
+def _guide_rows(fam: Family) -> Callable[[Data], list[Row]]:
+    """The row of structure family ``fam``: every agent of every variant (run r of each faces
+    the same world), the paper's agents (:func:`paper_agents`)."""
+
+    def rows(data: Data) -> list[Row]:
+        finals = data[NAME]["finals"]
+        if finals.empty:
+            return []
+        sel = finals[finals.family == fam.name]
+        if sel.empty:
+            return []
+        label = f"K = {fam.scenario['n_sites']:,}"
+        return [Row(label, sel[["agent", "run", "regret"]], paper_agents(fam))]
+
+    return rows
+
+
+#: The families as rows of guide.md (one each), whose table is also structure.md's summary.
+GUIDE_FAMILIES: list[GuideFamily] = [
+    GuideFamily(f.name, NAME, f.description, _guide_rows(f)) for f in FAMILIES
+]
 
 
 def sweep_config(
@@ -555,10 +580,8 @@ def _cost_section(meta: dict[str, Any]) -> list[str]:
 
 def write(out: Path, data: dict[str, Any]) -> Path:
     """Write ``out/structure.md`` from :func:`load`'s data."""
-    from .guide import STRUCTURE_FAMILIES, VERDICTS, decision_table
-
     meta, finals = data["meta"], data["finals"]
-    summary, n_summary = decision_table(STRUCTURE_FAMILIES, {NAME: data})
+    summary, n_summary = decision_table(GUIDE_FAMILIES, {NAME: data})
     lines = [
         "# Scenarios where the model matters (issue 21)",
         "",
@@ -577,7 +600,7 @@ def write(out: Path, data: dict[str, Any]) -> Path:
         "## Summary: which method to fly",
         "",
         "These are the structure study's rows of guide.md (the same code, "
-        "`oacmab.reproduce.guide.decision_table`), with Holm's correction over the "
+        "`oacmab.reproduce.decision.decision_table`), with Holm's correction over the "
         f"{n_summary} comparisons of this table. {VERDICTS}",
         "",
         *summary,
@@ -617,6 +640,7 @@ __all__ = [
     "COUNT_POLICIES",
     "FAMILIES",
     "FAMILY_NAMES",
+    "GUIDE_FAMILIES",
     "NAME",
     "POLICIES",
     "Family",
