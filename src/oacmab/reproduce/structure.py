@@ -65,7 +65,7 @@ from ..analysis import (
 from ..analysis.inference import POWER
 from .decision import VERDICTS, Data, Row, decision_table
 from .decision import Family as GuideFamily
-from .experiments import SweepRunner
+from .experiments import STRUCTURE_RUNS, SweepRunner
 from .markdown import mean_ci, p_value
 
 NAME = "structure"
@@ -83,7 +83,7 @@ OTHER_POLICIES = ("ids", "mabwiser")
 POLICIES = BELIEF_POLICIES + COUNT_POLICIES + OTHER_POLICIES
 #: The policies the K = 1,000 family leaves out, with their measured cost per decision there
 #: (K = 1,000, C = 3, F = 4, T = 100, one core): at 30 runs IDS (its pairs of sites and its
-#: posterior draws grow as K^2) would take about 3,700 s and MABWiser (a refit of 1,000 ridge
+#: posterior draws grow as K^2) would take about 3,750 s and MABWiser (a refit of 1,000 ridge
 #: regressions each decision) about 1,500 s, against 488 s for the whole study.
 K1000_LEFT_OUT = {"ids": 1.25, "mabwiser": 0.50}
 #: The paper's agents (per-site beliefs, Laplace updates, PSDA), whose verdicts against each
@@ -238,8 +238,13 @@ FAMILIES: tuple[Family, ...] = (
     ),
     Family(
         "K1000",
-        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands; "
-        + ", ".join(f"{p} not run ({s:.2f} s a decision)" for p, s in K1000_LEFT_OUT.items()),
+        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands; not run for "
+        "their cost: "
+        + ", ".join(
+            f"{p} ({s:.2f} s a decision, {s * STRUCTURE_RUNS * 100:,.0f} s of one core at "
+            f"{STRUCTURE_RUNS} runs)"
+            for p, s in K1000_LEFT_OUT.items()
+        ),
         {**_SITES, "n_sites": 1000, "theta_sharing": "shared"},
         {"fp_rate": _FP},
         (
