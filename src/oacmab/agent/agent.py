@@ -120,8 +120,11 @@ class Agent:
         (:mod:`oacmab.batch.forgetting`; for sites that may change). With an explicit mixture
         prior it forgets toward ``IsotropicPrior()``.
     belief : BeliefModel, default BeliefModel() (Laplace, a belief per site)
-        The update (``"laplace"`` or ``"vbis"``) and what a belief is over (``"per-site"`` or
-        one ``"shared"`` Theta for every site: then every site must have the same prior).
+        The update (``"laplace"`` or ``"vbis"``) and what a belief is over (``"per-site"``,
+        one ``"shared"`` Theta for every site, or ``"hierarchical"``: a shared belief over
+        Theta_0 beside each site's own; both need the same prior for every site, which under
+        ``"hierarchical"`` is Theta_0's, and :attr:`beliefs` are then the sites' beliefs the
+        policy decides from: their own once observed, else the shared one inflated).
     update_rng : numpy.random.Generator or None
         The generator of the VB-IS draws (required with ``belief.update = "vbis"``).
 
@@ -192,7 +195,10 @@ class Agent:
             None if psi is None else psi[None],
             None if update_rng is None else [update_rng],
         )
-        self._beliefs: tuple[GaussianMixture, ...] | None = beliefs
+        # the priors are the sites' beliefs, but under hierarchical sharing Theta_0's prior
+        self._beliefs: tuple[GaussianMixture, ...] | None = (
+            None if self.model.belief.hierarchical else beliefs
+        )
 
     # ------------------------------------------------------------------------ the state
     def __copy__(self) -> Agent:
@@ -497,6 +503,11 @@ class Agent:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
+        if self.model.belief.hierarchical:  # the belief over Theta_0, and the sites' own
+            shared, own = self.state.hierarchy()
+            b = shared.mixture((0, 0))
+            arrays["shared_weights"], arrays["shared_means"] = b.weights, b.means
+            arrays["shared_covs"], arrays["own"] = b.covs, own[0].astype(np.int8)
         arrays["checksum"] = np.array(agent_checksum(arrays))
         buffer = io.BytesIO()
         np.savez(buffer, allow_pickle=False, **arrays)
@@ -699,6 +710,17 @@ def _load(path: Path) -> Agent:
             c = _array(data, f"covs_{k}", 3)
             GaussianMixture(w, m, c)  # validates (shapes, weights sum to 1, SPD) ...
             beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+        shared = None  # hierarchical sharing: the belief over Theta_0 and the own sites
+        belief = parts.get("belief")
+        if isinstance(belief, BeliefModel) and belief.hierarchical:
+            w = _array(data, "shared_weights", 1)
+            m = _array(data, "shared_means", 2)
+            c = _array(data, "shared_covs", 3)
+            GaussianMixture(w, m, c)
+            own = _array(data, "own", 1)
+            if own.shape != (n_sites,) or not np.isin(own, (0.0, 1.0)).all():
+                raise ValueError(f"own must be {n_sites} flags 0 or 1, got {own}")
+            shared = (GaussianMixture.unchecked(w, m, c), own.astype(bool))
         true_psi = _array(data, "true_psi", 1) if "true_psi" in data else None
         counts, successes = _array(data, "counts", 1), _array(data, "successes", 1)
         tallies = (
@@ -720,10 +742,13 @@ def _load(path: Path) -> Agent:
         contexts,
         meta["n_labels"],
         meta["preferred_label"],
-        prior=beliefs,
+        prior=beliefs if shared is None else [shared[0]] * n_sites,
         true_psi=true_psi,
         **parts,
     )
+    if shared is not None:  # the sites' beliefs as saved (their own, or the inflated shared)
+        state = agent.state.replace(beliefs=MixtureBatch.of([beliefs]), own=shared[1][None])
+        agent._set_state(state)
     for name, arr in (("counts", counts), ("successes", successes)):
         if arr.shape != (n_sites,) or np.any(arr < 0):
             raise ValueError(f"{name} must be {n_sites} non-negative numbers, got {arr}")

@@ -91,6 +91,13 @@ class AgentState:
         The true :math:`\\psi_k` in force (simulations; the oracle reads it).
     update_rngs : tuple of R generators, or None
         Each run's generator of the VB-IS draws (``belief.update = "vbis"``; None otherwise).
+    shared : MixtureBatch (R, 1) or None
+        ``belief.sharing = "hierarchical"``: each run's belief over :math:`\\Theta_0`, updated
+        by every observation (None otherwise).
+    own : bool (R, K) or None
+        ``belief.sharing = "hierarchical"``: the sites observed so far, whose ``beliefs`` are
+        their own; every other site's is ``shared`` with covariances
+        :math:`+ s^2 I` (None otherwise).
     """
 
     beliefs: MixtureBatch
@@ -106,6 +113,8 @@ class AgentState:
     log: EvidenceLog
     true_psi: FloatArray | None = None
     update_rngs: tuple[np.random.Generator, ...] | None = None
+    shared: MixtureBatch | None = None
+    own: np.ndarray | None = None
 
     @classmethod
     def initial(
@@ -120,13 +129,26 @@ class AgentState:
     ) -> AgentState:
         """R agents that have seen nothing: contexts (R, K, C), priors R x K mixtures,
         preferred labels (R,), declared reporters per run (None: none), true psi (R, K), the
-        runs' VB-IS generators (needed with ``model.belief.update = "vbis"``)."""
+        runs' VB-IS generators (needed with ``model.belief.update = "vbis"``).
+
+        ``model.belief.sharing = "hierarchical"``: each run's site priors must be one mixture,
+        the prior of :math:`\\Theta_0`; the sites' beliefs start as it with covariances
+        :math:`+ s^2 I`."""
         ctx = np.asarray(contexts, dtype=np.float64)
         n_runs, n_sites = ctx.shape[:2]
         preferred = np.asarray(preferred_label, dtype=np.int64).reshape(n_runs)
         shape = (n_runs, n_sites)
+        beliefs, shared, own = MixtureBatch.of(priors), None, None
+        if model.belief.hierarchical:
+            if any(b != row[0] for row in priors for b in row[1:]):
+                raise ValueError(
+                    "belief sharing 'hierarchical' needs the same prior for every site"
+                )
+            shared = MixtureBatch.of([[row[0]] for row in priors])
+            own = np.zeros(shape, dtype=bool)
+            beliefs = inflated(shared, own, np.arange(n_runs), model.belief, beliefs)
         return cls(
-            beliefs=MixtureBatch.of(priors),
+            beliefs=beliefs,
             contexts=ctx,
             counts=np.zeros(shape),
             successes=np.zeros(shape),
@@ -141,7 +163,17 @@ class AgentState:
             true_psi=None if true_psi is None else np.asarray(true_psi, dtype=np.float64),
             log=EvidenceLog.empty(n_runs, model.n_labels),
             update_rngs=None if update_rngs is None else tuple(update_rngs),
+            shared=shared,
+            own=own,
         )
+
+    def priors(self, r: int) -> tuple[GaussianMixture, ...]:
+        """Run r's site beliefs as :meth:`initial` takes them: its K site beliefs, or under
+        hierarchical sharing its belief over :math:`\\Theta_0` at every site (so that
+        ``initial`` rebuilds a state that has seen nothing)."""
+        if self.shared is None:
+            return self.beliefs.row(r)
+        return (self.shared.mixture((r, 0)),) * self.beliefs.shape[1]
 
     def view(self, shared: bool = False) -> BatchView:
         """What the policy decides from (the tallies as copies); ``shared``: every site's
@@ -158,6 +190,16 @@ class AgentState:
             log=self.log,
             shared=shared,
         )
+
+    def hierarchy(self) -> tuple[MixtureBatch, np.ndarray]:
+        """:attr:`shared` and :attr:`own` (hierarchical sharing); a ``ValueError`` if the
+        state was made without them."""
+        if self.shared is None or self.own is None:
+            raise ValueError(
+                "belief sharing 'hierarchical' needs a state made for it (AgentState.initial "
+                "with that model): this one has no shared belief"
+            )
+        return self.shared, self.own
 
     def replace(self, **changes: Any) -> AgentState:
         """This state with ``changes`` (``dataclasses.replace``)."""
@@ -181,4 +223,35 @@ class AgentState:
             update_rngs=None
             if self.update_rngs is None
             else tuple(copy.deepcopy(g) for g in self.update_rngs),
+            shared=None if self.shared is None else self.shared.copy(),
+            own=None if self.own is None else self.own.copy(),
         )
+
+
+def inflated(
+    shared: MixtureBatch,
+    own: np.ndarray,
+    runs: IntArray,
+    belief: BeliefModel,
+    beliefs: MixtureBatch,
+) -> MixtureBatch:
+    """``beliefs`` (R, K) with the sites of ``runs`` not in ``own`` (R, K) set to their run's
+    ``shared`` belief (R, 1) with every mixand's covariance :math:`+ s^2 I`, s =
+    ``belief.theta_spread`` (in place; the batch returned, a new one when its mixand axis
+    grew)."""
+    r_idx, k_idx = np.nonzero(~own[runs])
+    if r_idx.size == 0:
+        return beliefs
+    r_idx = np.asarray(runs)[r_idx]
+    extra = belief.inflation(shared.dim)
+    n_mix = shared.n_mix[r_idx, 0]
+    for m in np.unique(n_mix).tolist():  # one write per mixand count
+        sel = n_mix == m
+        rr = r_idx[sel]
+        beliefs = beliefs.put(
+            (rr, k_idx[sel]),
+            shared.weights[rr, 0, :m],
+            shared.means[rr, 0, :m],
+            shared.covs[rr, 0, :m] + extra,
+        )
+    return beliefs

@@ -1,7 +1,8 @@
 """The steps of R agents as pure functions ``(model, state, ...) -> (state, info)``.
 
 Each step is one computation over the batch: one Laplace solve (:func:`oacmab.fusion.
-solve_checked`) for the mixands of every belief it updates, the fusion rule's weight
+solve_checked`) for the mixands of every belief it updates (under hierarchical sharing a
+second one for the shared beliefs), the fusion rule's weight
 arithmetic (:meth:`oacmab.fusion.Fusion.combine`) over the beliefs of one size at once, the
 reducer's :meth:`~oacmab.reduction.Reducer.reduce_many` for the beliefs above its cap, and the
 policy's :meth:`~oacmab.policy.Policy.decide_batch`. Every belief gets the same bits whatever
@@ -37,10 +38,10 @@ from ..fusion import (
     scatter,
     solve_checked,
 )
-from ..mixture import GaussianMixture
+from ..mixture import GaussianMixture, MixtureBatch
 from ..policy import report_evidence
 from ..update.vbis import vbis_noise
-from .state import AgentModel, AgentState
+from .state import AgentModel, AgentState, inflated
 
 #: The rule of the robot's own readings: taken at face value.
 _READING = NaiveFusion()
@@ -277,10 +278,58 @@ def _update(
     contexts: FloatArray | None = None,
 ) -> tuple[AgentState, Infos]:
     """The beliefs ``(runs[i], sites[i])`` (distinct) after report i by ``rule`` (under
-    ``contexts[i]`` (n, C) if given, else the site's context now): one Laplace (or VB-IS)
-    solve for all, the rule's arithmetic per group of beliefs of one mixand count and report
-    kind, pruning, reduction, the usability check; nothing is written unless all pass."""
-    beliefs, n_labels = state.beliefs, model.n_labels
+    ``contexts[i]`` (n, C) if given, else the site's context now), :func:`_updated`; under
+    ``sharing = "shared"`` that belief in every site's slot of its run. Under ``sharing =
+    "hierarchical"`` the runs' shared beliefs get the same update (each fused by the rule
+    against itself), the sites become their own, and the runs' sites not yet observed are set
+    to the new shared belief inflated (:func:`~oacmab.batch.state.inflated`; a site's belief
+    before its first update is that inflated one). Info: the site beliefs'. Nothing is written
+    unless every update passes."""
+    ctx = state.contexts[runs, sites] if contexts is None else contexts
+    args = (rule, runs, labels, negative, fp_rates, ctx)
+    site_update, infos = _updated(model, state, state.beliefs, sites, *args)
+    if model.belief.hierarchical:
+        shared, own = state.hierarchy()
+        origin = np.zeros_like(sites)
+        shared_update, _ = _updated(model, state, shared, origin, *args)
+        beliefs = _write(state.beliefs, runs, sites, site_update)
+        shared = _write(shared, runs, origin, shared_update)
+        own[runs, sites] = True
+        beliefs = inflated(shared, own, runs, model.belief, beliefs)
+        return state.replace(beliefs=beliefs, shared=shared), infos
+    beliefs = _write(state.beliefs, runs, sites, site_update)
+    if model.belief.shared:  # the one belief over the shared Theta, in every site's slot
+        beliefs.weights[runs] = beliefs.weights[runs, sites][:, None]
+        beliefs.means[runs] = beliefs.means[runs, sites][:, None]
+        beliefs.covs[runs] = beliefs.covs[runs, sites][:, None]
+        beliefs.n_mix[runs] = beliefs.n_mix[runs, sites][:, None]
+    return state.replace(beliefs=beliefs), infos
+
+
+#: A checked update not yet written: groups of beliefs of one size (indices into the update's
+#: items, weights, means, covs) and single mixtures (index, mixture).
+_Pending = tuple[
+    list[tuple[list[int], FloatArray, FloatArray, FloatArray]], list[tuple[int, GaussianMixture]]
+]
+
+
+def _updated(
+    model: AgentModel,
+    state: AgentState,
+    beliefs: MixtureBatch,
+    sites: IntArray,
+    rule: Fusion,
+    runs: IntArray,
+    labels: Sequence[ReportLabel] | IntArray,
+    negative: np.ndarray,
+    fp_rates: FloatArray | None,
+    ctx: FloatArray,
+) -> tuple[_Pending, Infos]:
+    """The beliefs ``beliefs[runs[i], sites[i]]`` (distinct) after report i by ``rule`` under
+    context ``ctx[i]`` (n, C): one Laplace (or VB-IS) solve for all, the rule's arithmetic per
+    group of beliefs of one mixand count and report kind, pruning, reduction, the usability
+    check; returned to be written by :func:`_write`."""
+    n_labels = model.n_labels
     n_mix = beliefs.n_mix[runs, sites]
     groups: dict[tuple[int, int | None], list[int]] = {}
     if not negative.any() and np.all(n_mix == n_mix[0]):  # one group (e.g. every reading)
@@ -302,8 +351,7 @@ def _update(
             g_labels = np.stack([report_labels(labels[i], True, n_labels) for i in idx])
         mu, sig = beliefs.means[(*at, slice(None, m))], beliefs.covs[(*at, slice(None, m))]
         rows = scatter(mu, sig, g_labels)
-        ctx = state.contexts[at] if contexts is None else contexts[idx]
-        xs = np.repeat(ctx, m * g_labels.shape[1], axis=0)
+        xs = np.repeat(ctx[idx], m * g_labels.shape[1], axis=0)
         parts.append((idx, m, mu, sig, rows, xs))
     res = solve_checked(
         np.concatenate([p[4][0] for p in parts]),
@@ -372,19 +420,20 @@ def _update(
             sites[i : i + 1],
             len(state.n_steps),
         )
+    return (writes, singles), Infos(log_evidence, gamma1 if has_gamma else None, weight)
+
+
+def _write(
+    beliefs: MixtureBatch, runs: IntArray, sites: IntArray, update: _Pending
+) -> MixtureBatch:
+    """``update`` (of :func:`_updated`) written into ``beliefs`` at ``(runs, sites)``."""
+    writes, singles = update
     for idx, w, mu, sig in writes:
         beliefs = beliefs.put((runs[idx], sites[idx]), w, mu, sig)
     if singles:
         which = np.array([i for i, _ in singles], dtype=np.int64)
         beliefs = beliefs.put_mixtures((runs[which], sites[which]), [m for _, m in singles])
-    if model.belief.shared:  # the one belief over the shared Theta, in every site's slot
-        beliefs.weights[runs] = beliefs.weights[runs, sites][:, None]
-        beliefs.means[runs] = beliefs.means[runs, sites][:, None]
-        beliefs.covs[runs] = beliefs.covs[runs, sites][:, None]
-        beliefs.n_mix[runs] = beliefs.n_mix[runs, sites][:, None]
-    return state.replace(beliefs=beliefs), Infos(
-        log_evidence, gamma1 if has_gamma else None, weight
-    )
+    return beliefs
 
 
 def _vbis_noise(
@@ -456,13 +505,23 @@ def _check_usable(
 def forget(model: AgentModel, state: AgentState) -> AgentState:
     """One step of forgetting of every belief of every run toward the prior
     (:meth:`~oacmab.batch.Forgetting.apply_arrays` on all mixands at once; pads included,
-    which stay copies of their belief's mixand 0). The state itself when the rate is 0."""
+    which stay copies of their belief's mixand 0); under hierarchical sharing of the shared
+    beliefs too, and the sites not yet observed are then the forgotten shared belief inflated.
+    The state itself when the rate is 0."""
     forgetting = model.forgetting
     if not forgetting.active:
         return state
     b = state.beliefs
     means, covs = forgetting.apply_arrays(b.means, b.covs, model.prior)
-    return state.replace(beliefs=type(b)(b.weights, means, covs, b.n_mix))
+    beliefs = type(b)(b.weights, means, covs, b.n_mix)
+    if not model.belief.hierarchical:
+        return state.replace(beliefs=beliefs)
+    shared, own = state.hierarchy()
+    means, covs = forgetting.apply_arrays(shared.means, shared.covs, model.prior)
+    shared = type(shared)(shared.weights, means, covs, shared.n_mix)
+    runs = np.arange(len(state.n_steps))
+    beliefs = inflated(shared, own, runs, model.belief, beliefs)
+    return state.replace(beliefs=beliefs, shared=shared)
 
 
 def set_preference(

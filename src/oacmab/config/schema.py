@@ -16,7 +16,8 @@ TOML                       derived from
 ``[belief]``               :class:`~oacmab.agent.IsotropicPrior` (``prior_*``),
                            :class:`~oacmab.agent.Preference` (``preference_*``),
                            :class:`~oacmab.batch.BeliefModel` (``update``, ``sharing``,
-                           ``vbis_samples``), the reducer in use and the assumed FP rate
+                           ``theta_spread``, ``vbis_samples``), the reducer in use and the
+                           assumed FP rate
 ``[channel]``              :class:`oacmab.sim.ChannelSpec`
 ``[[scenarios]]``          :class:`oacmab.sim.ScenarioSpec` (+ FP overrides, ``seed_group``)
 =========================  ================================================================
@@ -459,6 +460,7 @@ class ExperimentConfig(_Section):
             "belief",
             update=belief.update,
             sharing=belief.sharing,
+            theta_spread=belief.theta_spread,
             vbis_samples=belief.vbis_samples,
         )
         forgetting = _build(

@@ -192,7 +192,7 @@ def _run_agent(
     state = AgentState.initial(
         model,
         np.stack([a.contexts for a in agents]),
-        [a.beliefs for a in agents],
+        [a.state.priors(0) for a in agents],
         [a.preferred_label for a in agents],
         [a.reporters for a in agents],
         np.stack([w.sites.psi for w in worlds]),
