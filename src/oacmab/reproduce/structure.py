@@ -10,7 +10,8 @@ sites share :math:`\Theta`) and PSDA then win, by how much, and where they do no
 family                    what changes (C = 3, F = 4, T = 100, reports at FP 0.3 unless said)
 ========================  ====================================================================
 ``shared``                one :math:`\Theta` for all K = 20 sites
-``hierarchical``          :math:`\Theta_k = \Theta_0 + 0.25\,E_k` (K = 20)
+``hierarchical``          :math:`\Theta_k = \Theta_0 + 0.25\,E_k` (K = 20); also the
+                          hierarchical belief (``sharing = "hierarchical"``, spread 0.25)
 ``drift``                 independent sites (K = 10), x_c redrawn per element w.p. 0.2 a step
 ``K100``, ``K1000``       one shared :math:`\Theta`, K = 100 and 1,000 sites: more sites than
                           steps (K1000: mixtures capped at 3 mixands)
@@ -41,7 +42,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +168,24 @@ def _shared_family(name: str, description: str, scenario: dict[str, Any]) -> Fam
     )
 
 
+def _hierarchical_family() -> Family:
+    """The shared family's sweeps and claims on sites Theta_k = Theta_0 + 0.25 E_k, and the
+    hierarchical belief that assumes that spread against the shared and per-site beliefs."""
+    fam = _shared_family(
+        "hierarchical",
+        "Theta_k = Theta_0 + 0.25 E_k, K = 20",
+        {"n_sites": 20, "theta_sharing": "hierarchical", "theta_spread": 0.25},
+    )
+    belief = {"sharing": "hierarchical", "theta_spread": 0.25}
+    variant = Variant("hierarchical", _agents(BELIEF_POLICIES, ("psda",)), belief)
+    claims = tuple(
+        (f"hierarchical belief vs {other}", f"{p}[hierarchical]/psda", tagged(f"{p}/psda", other))
+        for other in ("shared", "per-site")
+        for p in BELIEF_POLICIES
+    )
+    return replace(fam, variants=(*fam.variants, variant), claims=fam.claims + claims)
+
+
 def _reporter_family(name: str, description: str, reporter: dict[str, Any]) -> Family:
     return Family(
         name,
@@ -189,11 +208,7 @@ FAMILIES: tuple[Family, ...] = (
     _shared_family(
         "shared", "one Theta for all K = 20 sites", {"n_sites": 20, "theta_sharing": "shared"}
     ),
-    _shared_family(
-        "hierarchical",
-        "Theta_k = Theta_0 + 0.25 E_k, K = 20",
-        {"n_sites": 20, "theta_sharing": "hierarchical", "theta_spread": 0.25},
-    ),
+    _hierarchical_family(),
     Family(
         "drift",
         "independent sites (K = 10), each element of x_c redrawn with probability 0.2 a step",
@@ -305,7 +320,7 @@ def _sub(fam: Family, variant: Variant) -> str:
 class _Entered:
     """An executor already entered, handed to every sweep of the experiment: each
     ``run_sweep``'s own ``with`` re-enters it as a no-op, so the workers start (and import and
-    compile) once for the 16 sweeps, not once per sweep."""
+    compile) once for all the sweeps, not once per sweep."""
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
