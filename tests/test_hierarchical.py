@@ -35,9 +35,13 @@ def _contexts(seed: int, n_sites: int = 4, n_ctx: int = 2) -> np.ndarray:
     return rng.integers(0, 2, size=(n_sites, n_ctx)).astype(float) + 0.5
 
 
-def _gaussian(belief: GaussianMixture) -> tuple[np.ndarray, np.ndarray]:
+def _assert_gaussian(
+    belief: GaussianMixture, mean: np.ndarray, cov: np.ndarray, atol: float = 1e-8
+) -> None:
+    """``belief`` is the one Gaussian N(mean, cov)."""
     assert belief.n_components == 1
-    return belief.means[0], belief.covs[0]
+    np.testing.assert_allclose(belief.means[0], mean, rtol=0, atol=atol)
+    np.testing.assert_allclose(belief.covs[0], cov, rtol=0, atol=atol)
 
 
 def _shared(agent: Agent) -> GaussianMixture:
@@ -69,36 +73,27 @@ def test_hand_off_is_the_inflated_shared_posterior() -> None:
     agent = Agent(ctx, 3, 0, policy=UCB1(), fusion=NoFusion(), belief=_hier())
     d, s2 = 6, SPREAD**2
     m0, c0 = np.full(d, 0.5), 5.0 * np.eye(d)
+    eye = np.eye(d)
     for k in range(4):  # nothing seen: every site N(m 1, (c + s^2) I)
-        mean, cov = _gaussian(agent.beliefs[k])
-        np.testing.assert_allclose(mean, m0, rtol=0, atol=0)
-        np.testing.assert_allclose(cov, c0 + s2 * np.eye(d), rtol=1e-15)
+        _assert_gaussian(agent.beliefs[k], m0, c0 + s2 * eye, atol=1e-15)
 
     agent.observe(0, 2)
-    own0 = reference.laplace_theta(m0, c0 + s2 * np.eye(d), ctx[0], 2)[:2]
     mu_s, sig_s = reference.laplace_theta(m0, c0, ctx[0], 2)[:2]
-    np.testing.assert_allclose(_gaussian(agent.beliefs[0])[0], own0[0], atol=1e-8)
-    np.testing.assert_allclose(_gaussian(agent.beliefs[0])[1], own0[1], atol=1e-8)
-    np.testing.assert_allclose(_gaussian(_shared(agent))[0], mu_s, atol=1e-8)
-    np.testing.assert_allclose(_gaussian(_shared(agent))[1], sig_s, atol=1e-8)
-    before = _gaussian(agent.beliefs[1])  # site 1's belief before its first update
-    np.testing.assert_allclose(before[0], mu_s, atol=1e-8)
-    np.testing.assert_allclose(before[1], sig_s + s2 * np.eye(d), atol=1e-8)
+    own_mu, own_sig = reference.laplace_theta(m0, c0 + s2 * eye, ctx[0], 2)[:2]
+    _assert_gaussian(agent.beliefs[0], own_mu, own_sig)
+    _assert_gaussian(_shared(agent), mu_s, sig_s)
+    # site 1's belief before its first update: N(mu_shared, Sigma_shared + s^2 I)
+    _assert_gaussian(agent.beliefs[1], mu_s, sig_s + s2 * eye)
 
     site0 = agent.beliefs[0]
     agent.observe(1, 0)
-    own1 = reference.laplace_theta(mu_s, sig_s + s2 * np.eye(d), ctx[1], 0)[:2]
+    own_mu, own_sig = reference.laplace_theta(mu_s, sig_s + s2 * eye, ctx[1], 0)[:2]
     mu_s2, sig_s2 = reference.laplace_theta(mu_s, sig_s, ctx[1], 0)[:2]
-    np.testing.assert_allclose(_gaussian(agent.beliefs[1])[0], own1[0], atol=1e-7)
-    np.testing.assert_allclose(_gaussian(agent.beliefs[1])[1], own1[1], atol=1e-7)
-    np.testing.assert_allclose(_gaussian(_shared(agent))[0], mu_s2, atol=1e-7)
-    np.testing.assert_allclose(_gaussian(_shared(agent))[1], sig_s2, atol=1e-7)
+    _assert_gaussian(agent.beliefs[1], own_mu, own_sig, atol=1e-7)
+    _assert_gaussian(_shared(agent), mu_s2, sig_s2, atol=1e-7)
     assert agent.beliefs[0] == site0  # its own data only
     for k in (2, 3):  # never observed: predicted from the inflated shared belief
-        np.testing.assert_allclose(_gaussian(agent.beliefs[k])[0], mu_s2, atol=1e-7)
-        np.testing.assert_allclose(
-            _gaussian(agent.beliefs[k])[1], sig_s2 + s2 * np.eye(d), atol=1e-7
-        )
+        _assert_gaussian(agent.beliefs[k], mu_s2, sig_s2 + s2 * eye, atol=1e-7)
     _assert_inflated(agent, SPREAD)
 
 
