@@ -279,3 +279,31 @@ def test_save_and_load_keep_the_shared_belief_and_the_own_sites(tmp_path: object
         a.observe(3, 1)
     assert loaded.beliefs == agent.beliefs
     _assert_inflated(loaded, SPREAD)
+
+
+def test_a_refused_shared_update_writes_neither_belief(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The site's update passes, the shared belief's (the rule's second call) would break:
+    the step is refused naming the shared belief, and no belief, flag or tally changes."""
+    import dataclasses
+
+    from oacmab.errors import ConvergenceError
+    from oacmab.fusion import NaiveFusion
+
+    agent = Agent(_contexts(5), 3, 0, policy=UCB1(), fusion=NaiveFusion(), belief=_hier())
+    agent.observe(0, 1)
+    before, shared, counts = agent.beliefs, _shared(agent), agent.counts.copy()
+    own = agent.state.hierarchy()[1].copy()
+    combine, calls = NaiveFusion.combine, []
+
+    def second_broken(self, *args, **kwargs):
+        fused = combine(self, *args, **kwargs)
+        calls.append(1)
+        return dataclasses.replace(fused, covs=-fused.covs) if len(calls) == 2 else fused
+
+    monkeypatch.setattr(NaiveFusion, "combine", second_broken)
+    with pytest.raises(ConvergenceError, match=r"the shared belief by site 2 .*positive definite"):
+        agent.observe(2, 0)
+    monkeypatch.undo()
+    assert agent.beliefs == before and _shared(agent) == shared
+    np.testing.assert_array_equal(agent.state.hierarchy()[1], own)
+    np.testing.assert_array_equal(agent.counts, counts)

@@ -290,10 +290,9 @@ def _update(
     site_update, infos = _updated(model, state, state.beliefs, sites, *args)
     if model.belief.hierarchical:
         shared, own = state.hierarchy()
-        origin = np.zeros_like(sites)
-        shared_update, _ = _updated(model, state, shared, origin, *args)
+        shared_update, _ = _updated(model, state, shared, sites, *args, shared=True)
         beliefs = _write(state.beliefs, runs, sites, site_update)
-        shared = _write(shared, runs, origin, shared_update)
+        shared = _write(shared, runs, np.zeros_like(sites), shared_update)
         own[runs, sites] = True
         beliefs = inflated(shared, own, runs, model.belief, beliefs)
         return state.replace(beliefs=beliefs, shared=shared), infos
@@ -324,13 +323,16 @@ def _updated(
     negative: np.ndarray,
     fp_rates: FloatArray | None,
     ctx: FloatArray,
+    shared: bool = False,
 ) -> tuple[_Pending, Infos]:
-    """The beliefs ``beliefs[runs[i], sites[i]]`` (distinct) after report i by ``rule`` under
-    context ``ctx[i]`` (n, C): one Laplace (or VB-IS) solve for all, the rule's arithmetic per
-    group of beliefs of one mixand count and report kind, pruning, reduction, the usability
-    check; returned to be written by :func:`_write`."""
+    """The beliefs ``beliefs[runs[i], sites[i]]`` (distinct; ``shared``: ``beliefs[runs[i],
+    0]``, the runs' shared beliefs of hierarchical sharing, by a report of site ``sites[i]``)
+    after report i by ``rule`` under context ``ctx[i]`` (n, C): one Laplace (or VB-IS) solve
+    for all, the rule's arithmetic per group of beliefs of one mixand count and report kind,
+    pruning, reduction, the usability check; returned to be written by :func:`_write`."""
     n_labels = model.n_labels
-    n_mix = beliefs.n_mix[runs, sites]
+    slots = np.zeros_like(sites) if shared else sites  # the beliefs' site axis
+    n_mix = beliefs.n_mix[runs, slots]
     groups: dict[tuple[int, int | None], list[int]] = {}
     if not negative.any() and np.all(n_mix == n_mix[0]):  # one group (e.g. every reading)
         groups[(int(n_mix[0]), None)] = list(range(len(runs)))
@@ -344,7 +346,7 @@ def _updated(
     # the Laplace problems of every group, solved in one call
     parts = []
     for (m, n_named), idx in groups.items():
-        at = (runs[idx], sites[idx])
+        at = (runs[idx], slots[idx])
         if n_named is None:  # positive reports: each mixand by its label
             g_labels = np.asarray(labels, dtype=np.int64)[idx][:, None]
         else:
@@ -376,7 +378,7 @@ def _updated(
         g, d = len(idx), mu.shape[-1]
         fused = rule.combine(
             ReportBatch(
-                weights=beliefs.weights[(runs[idx], sites[idx], slice(None, m))],
+                weights=beliefs.weights[(runs[idx], slots[idx], slice(None, m))],
                 means=mu,
                 covs=sig,
                 post_means=res.mean[sl].reshape(g, -1, d),
@@ -410,7 +412,7 @@ def _updated(
     if singles:
         singles = _reduced(model, singles)
     for idx, w, mu, sig in writes:
-        _check_usable(w, mu, sig, runs[idx], sites[idx], len(state.n_steps))
+        _check_usable(w, mu, sig, runs[idx], sites[idx], len(state.n_steps), shared)
     for i, mix in singles:
         _check_usable(
             mix.weights[None],
@@ -419,6 +421,7 @@ def _updated(
             runs[i : i + 1],
             sites[i : i + 1],
             len(state.n_steps),
+            shared,
         )
     return (writes, singles), Infos(log_evidence, gamma1 if has_gamma else None, weight)
 
@@ -477,13 +480,15 @@ def _check_usable(
     runs: IntArray,
     sites: IntArray,
     n_runs: int,
+    shared: bool = False,
 ) -> None:
     """Refuse beliefs that are not finite or not SPD: weights (g, m), means (g, m, d), covs
-    (g, m, d, d) of the beliefs ``(runs[q], sites[q])``; the caller keeps the old ones."""
+    (g, m, d, d) of the beliefs ``(runs[q], sites[q])`` (``shared``: of the shared beliefs by
+    those sites' observations); the caller keeps the old ones."""
 
     def where(q: int) -> str:
-        site = int(sites[q])
-        return f"site {site}" if n_runs == 1 else f"run {int(runs[q])}, site {site}"
+        site = f"{'the shared belief by ' if shared else ''}site {int(sites[q])}"
+        return site if n_runs == 1 else f"run {int(runs[q])}, {site}"
 
     finite = np.isfinite(weights).all(axis=1) & np.isfinite(means).all(axis=(1, 2))
     if not finite.all():
