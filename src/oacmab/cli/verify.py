@@ -40,7 +40,7 @@ def add_verify(sub: Any) -> None:
 def _cmd_verify(args: argparse.Namespace) -> int:
     from oacmab.config import load_config
     from oacmab.runner.sweep import adopt
-    from oacmab.storage import read_manifest, scan_runs
+    from oacmab.storage import read_manifest, required_files, scan_runs
 
     directory = args.directory
     if args.adopt is not None:
@@ -64,6 +64,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         deep=True,
         expected_steps_rows=int(config["horizon"]) * len(manifest["agents"]),
         shape=(n_scenarios, runs),
+        required=required_files(config),
     )
     if args.verbose:
         for path in scan.ok.values():

@@ -304,6 +304,12 @@ class ExperimentConfig(_Section):
     scenarios: list[ScenarioSection] = Field(
         ..., min_length=1, description="The scenarios of the sweep (one table each)."
     )
+    record_estimates: bool = Field(
+        default=False,
+        description="Also store every agent's estimation error at t = T in each run "
+        "(estimates.parquet: the predictive label distribution against the true one, "
+        "oacmab.sim.estimates); draws nothing, so the regrets are the same.",
+    )
 
     @field_validator("agents", mode="after")
     @classmethod
@@ -506,11 +512,18 @@ class ExperimentConfig(_Section):
             "report_delay": self.channel.report_delay,
         }
         seed_index = index if scen.seed_group is None else scen.seed_group
-        return ScenarioPlan(index, scenario, channel, tuple(agents), columns, seed_index)
+        return ScenarioPlan(
+            index, scenario, channel, tuple(agents), columns, seed_index, self.record_estimates
+        )
 
     def normalised(self) -> dict[str, Any]:
-        """The config as plain JSON data with every default filled in."""
-        return self.model_dump(mode="json")
+        """The config as plain JSON data with every default filled in, except
+        ``record_estimates`` when false: an output added later keeps the hash of every config
+        that does not ask for it (their results directories resume)."""
+        data = self.model_dump(mode="json")
+        if not self.record_estimates:
+            del data["record_estimates"]
+        return data
 
 
 def _build(factory: Callable[..., _T], where: str, **kwargs: Any) -> _T:

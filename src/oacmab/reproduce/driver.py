@@ -36,7 +36,13 @@ from ..analysis import final_regret
 from ..errors import UserError
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from ..storage import load_reports, load_results
+from ..storage import (
+    load_estimates,
+    load_reports,
+    load_results,
+    read_manifest,
+    required_files,
+)
 from .experiments import (
     DEFAULT_ROOT_SEED,
     EXPERIMENTS,
@@ -467,6 +473,8 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
         steps = load_results(d)
         reports = load_reports(d)
         data[name] = {"steps": steps, "reports": reports}
+        if required_files(read_manifest(d)["config"]):  # the estimation errors at t = T
+            data[name]["estimates"] = load_estimates(d)
         scenarios = list(dict.fromkeys(steps.scenario))
         if name == "human-benefit":
             paths += save_figure(plot_human_benefit(steps, scenarios), figdir / "result_1")

@@ -262,7 +262,7 @@ def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str
         channel = {"fp_rate": 0.0}
     else:
         raise KeyError(f"{name!r} is not a sweep experiment")
-    return {
+    config = {
         "root_seed": root_seed + EXPERIMENTS[name].seed_offset,
         "runs": runs,
         "horizon": horizon,
@@ -270,6 +270,9 @@ def sweep_config(name: str, runs: int, horizon: int, root_seed: int) -> dict[str
         "channel": channel,
         "scenarios": scenarios,
     }
+    if name == "varying-fp":  # the estimates check (report statement "psda-estimates")
+        config["record_estimates"] = True
+    return config
 
 
 @dataclass(frozen=True)

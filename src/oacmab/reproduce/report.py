@@ -619,6 +619,68 @@ def _near_random(data: Data) -> Found | None:
 NEAR_RANDOM_SHARE = 0.1
 
 
+#: The estimates statement's measures (:mod:`oacmab.sim.estimates`), in percentage points
+#: (x 100): the first decides, the second is shown beside it.
+ESTIMATE_MEASURES = (
+    ("predictive_tv", "mean predictive TV distance"),
+    ("preferred_error", "mean |error| of the preferred label's probability"),
+)
+
+
+def _estimates(data: Data) -> pd.DataFrame | None:
+    """The varying-fp study's estimation errors at t = T (x 100), or None when not recorded."""
+    got = data.get("varying-fp", {}).get("estimates")
+    if got is None or got.empty:
+        return None
+    return got.assign(**{m: 100.0 * got[m] for m, _ in ESTIMATE_MEASURES})
+
+
+def _estimate_comparisons(data: Data) -> Found | None:
+    """The estimates statement: PSDA's predictive TV distance at t = T against naive fusion's and no
+    reports', paired over the runs, for AIF and TS at every FP."""
+    est = _estimates(data)
+    if est is None:
+        return None
+    measure = ESTIMATE_MEASURES[0][0]
+    tests = []
+    for scen in _scenarios(est):
+        sub = est[est.scenario == scen]
+        fp = float(sub.fp_rate.iloc[0])
+        for p in ("aif", "ts"):
+            for other in ("naive", "none"):
+                a, b = f"{p}/psda", f"{p}/{other}"
+                xa, xb = paired_runs(sub, a, b, measure)
+                tests.append(
+                    paired_comparison(
+                        xa, xb, label=f"FP={fp:g}, {NAMES[p]}: vs {other}", names=(a, b)
+                    )
+                )
+    return Found(tests, _runs_detail(est))  # its t is T: one row per (agent, run)
+
+
+def _estimate_means(data: Data) -> Lines:
+    """The estimates statement: every agent's mean errors at t = T with 95 % intervals."""
+    est = _estimates(data)
+    if est is None:
+        return []
+    lines = [
+        "Each agent's errors at t = T, in percentage points: mean [95 % CI] over the runs "
+        "(t interval).",
+        "",
+        "| case | agent | n | " + " | ".join(name for _, name in ESTIMATE_MEASURES) + " |",
+        "| --- | --- | ---: |" + " ---: |" * len(ESTIMATE_MEASURES),
+    ]
+    for (scen, agent), g in est.groupby(["scenario", "agent"], sort=False):
+        cells = []
+        for m, _ in ESTIMATE_MEASURES:
+            x = g[m].to_numpy(dtype=float)
+            half = stats.t.ppf(0.975, x.size - 1) * standard_error(x) if x.size > 1 else np.nan
+            ci = f" [{x.mean() - half:.2f}, {x.mean() + half:.2f}]" if np.isfinite(half) else ""
+            cells.append(f"{x.mean():.2f}{ci}")
+        lines.append(f"| {scen} | {agent} | {len(g)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _early(horizon: int) -> list[int]:
     return sorted({max(1, horizon // 20), max(1, horizon // 10)})
 
@@ -824,7 +886,32 @@ STATEMENTS: tuple[Statement, ...] = (
         compare=_near_random,
         needs="baselines (K = 15)",
     ),
+    Statement(
+        "psda-estimates",
+        "PSDA's final estimates are closer to the truth than naive fusion's and no reports', "
+        "for AIF and TS, at FP = 0.2, 0.4, 0.6",
+        "a = PSDA",
+        "b = other",
+        "The paper shows it for one run (the posterior figure below); here over every run of "
+        "the varying-fp study. The error of an agent's beliefs at t = T is the mean over the K "
+        "sites of the total-variation distance between its posterior-predictive label "
+        "distribution at the site's context (the Laplace predictive its EFE uses) and the true "
+        "label probabilities, in percentage points: what the beliefs can learn from one "
+        "context per site, unlike Theta itself. PSDA against naive fusion and no reports, "
+        "paired over the runs; claimed direction a < b. The second measure (the preferred "
+        "label's probability) is shown, not tested.",
+        compare=_estimate_comparisons,
+        before=_estimate_means,
+        needs=lambda data: (
+            "varying-fp (with record_estimates)" if "varying-fp" in data else "varying-fp"
+        ),
+    ),
 )
+
+
+def statement_number(key: str) -> int:
+    """The number of statement ``key`` in the report (its position in :data:`STATEMENTS`)."""
+    return next(i for i, s in enumerate(STATEMENTS, start=1) if s.key == key)
 
 
 def decision_times(data: dict[str, Any]) -> list[str]:
@@ -860,8 +947,9 @@ def posterior_section(data: dict[str, Any]) -> list[str]:
         "",
         "The paper: the PSDA posteriors of theta_5 and theta_6 approach the true values and "
         "end closer to them than naive fusion. One run cannot carry a statistical verdict; "
-        "these are its numbers. theta_5, theta_6 (1-based, as in the paper) are the 0-based "
-        "flat indices 4 and 5, Theta[1, 0] and Theta[1, 1].",
+        f"these are its numbers (statement {statement_number('psda-estimates')} checks the "
+        "claim over the runs of the varying-fp study). theta_5, theta_6 (1-based, as in the "
+        "paper) are the 0-based flat indices 4 and 5, Theta[1, 0] and Theta[1, 1].",
         "",
         f"Site {d['site']} (0-based; K = 2, FP = {d['fp_rate']}), context x = "
         f"{tuple(d.get('context', []))}, true values "

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from itertools import groupby
 from typing import TYPE_CHECKING, Any
 
-from .tasks import RunOutput, RunTask, run_seed
+from .tasks import RunOutput, RunTask, recorded_steps, run_output, run_seed
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from oacmab.sim import ScenarioPlan
@@ -55,23 +55,21 @@ class BatchTask:
 def execute_batch(batch: BatchTask) -> list[RunOutput]:
     """Simulate the runs of ``batch`` together; one output per run, in run order."""
     from oacmab.sim import simulate_batch
-    from oacmab.storage import reports_schema, steps_schema, tidy_table
 
     plan = batch.plan
     seeds = [run_seed(batch.root_seed, plan.seed_index, r) for r in batch.run_indices]
-    results = simulate_batch(plan.scenario, plan.channel, plan.agents, batch.horizon, seeds)
-    outputs = []
-    for r, result in zip(batch.run_indices, results, strict=True):
-        columns = {**plan.columns, "run": r}
-        outputs.append(
-            RunOutput(
-                plan.index,
-                r,
-                tidy_table(result.steps, columns, steps_schema()),
-                tidy_table(result.reports, columns, reports_schema()),
-            )
-        )
-    return outputs
+    results = simulate_batch(
+        plan.scenario,
+        plan.channel,
+        plan.agents,
+        batch.horizon,
+        seeds,
+        record_beliefs=recorded_steps(plan, batch.horizon),
+    )
+    return [
+        run_output(plan, r, result, batch.horizon)
+        for r, result in zip(batch.run_indices, results, strict=True)
+    ]
 
 
 def batches(tasks: Iterable[RunTask], size: int) -> Iterator[BatchTask]:

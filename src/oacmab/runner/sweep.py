@@ -48,6 +48,7 @@ from oacmab.storage import (
     ensure_runs_directory,
     quarantine,
     read_manifest,
+    required_files,
     run_dir_name,
     scan_runs,
     write_manifest,
@@ -319,6 +320,7 @@ def repair(directory: Path, config: Any, stream: IO[str] | None = None) -> tuple
         expected_steps_rows=int(config.horizon) * len(config.agents),
         shape=(len(config.scenarios), int(config.runs)),
         upgrade=True,
+        required=required_files(config.normalised()),
     )
     moved = 0
     for path, why in scan.damaged + scan.stray:
@@ -352,6 +354,7 @@ def import_spilled(
         checksum=True,
         expected_steps_rows=int(config.horizon) * len(config.agents),
         shape=(len(config.scenarios), int(config.runs)),
+        required=required_files(config.normalised()),
     )
     moved = 0
     for key, path in scan.ok.items():
@@ -441,6 +444,7 @@ def run_sweep(
                                     output.run_index,
                                     output.steps,
                                     output.reports,
+                                    output.estimates,
                                 )
                             except StorageError as exc:
                                 failure = exc
@@ -458,6 +462,7 @@ def run_sweep(
                                 output.run_index,
                                 output.steps,
                                 output.reports,
+                                output.estimates,
                             )
                             spilled += 1
                         except StorageError:
@@ -516,6 +521,7 @@ def adopt(directory: str | Path, config: Any) -> tuple[dict[str, Any], list[str]
             expected_steps_rows=int(config.horizon) * len(config.agents),
             shape=(len(config.scenarios), int(config.runs)),
             deep=True,
+            required=required_files(config.normalised()),
         )
         problems = [f"{p.name}: {why}" for p, why in scan.damaged + scan.stray]
         for path, why in scan.damaged:

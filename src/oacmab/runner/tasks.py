@@ -16,7 +16,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover - typing only
     import pyarrow as pa
 
-    from oacmab.sim import ScenarioPlan
+    from oacmab.sim import ScenarioPlan, SimResult
 
 
 def run_seed(root_seed: int, scenario_index: int, run_index: int) -> np.random.SeedSequence:
@@ -41,18 +41,43 @@ class RunTask:
 
 @dataclass(frozen=True)
 class RunOutput:
-    """The tidy tables of one run (Arrow, with the scenario columns added)."""
+    """The tidy tables of one run (Arrow, with the scenario columns added); ``estimates``
+    only when the plan records them."""
 
     scenario_index: int
     run_index: int
     steps: pa.Table
     reports: pa.Table
+    estimates: pa.Table | None = None
+
+
+def recorded_steps(plan: ScenarioPlan, horizon: int) -> list[int]:
+    """The steps whose beliefs a run of ``plan`` keeps: T when it records estimates."""
+    return [horizon] if plan.record_estimates else []
+
+
+def run_output(plan: ScenarioPlan, run_index: int, result: SimResult, horizon: int) -> RunOutput:
+    """The tables of run ``run_index`` of ``plan`` from its simulation ``result`` (which holds
+    the beliefs of :func:`recorded_steps`)."""
+    from oacmab.sim.estimates import estimates_table
+    from oacmab.storage import estimates_schema, reports_schema, steps_schema, tidy_table
+
+    columns = {**plan.columns, "run": run_index}
+    estimates = None
+    if plan.record_estimates:
+        estimates = tidy_table(estimates_table(result, horizon), columns, estimates_schema())
+    return RunOutput(
+        plan.index,
+        run_index,
+        tidy_table(result.steps, columns, steps_schema()),
+        tidy_table(result.reports, columns, reports_schema()),
+        estimates,
+    )
 
 
 def execute_task(task: RunTask) -> RunOutput:
     """Simulate one run and return its tables; what every worker process executes."""
     from oacmab.sim import simulate
-    from oacmab.storage import reports_schema, steps_schema, tidy_table
 
     plan = task.plan
     result = simulate(
@@ -61,11 +86,6 @@ def execute_task(task: RunTask) -> RunOutput:
         plan.agents,
         task.horizon,
         run_seed(task.root_seed, plan.seed_index, task.run_index),
+        record_beliefs=recorded_steps(plan, task.horizon),
     )
-    columns = {**plan.columns, "run": task.run_index}
-    return RunOutput(
-        plan.index,
-        task.run_index,
-        tidy_table(result.steps, columns, steps_schema()),
-        tidy_table(result.reports, columns, reports_schema()),
-    )
+    return run_output(plan, task.run_index, result, task.horizon)

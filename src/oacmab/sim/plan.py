@@ -17,6 +17,8 @@ class ScenarioPlan:
     ``seed_group``), so run r of every scenario with the same ``seed_index`` gets the same seed.
     ``columns`` are the scenario-level values added to every results row (scenario name, K, C,
     F, preferred_label, fp_rate, assumed_fp_rate, downlink_interval, report_delay).
+    ``record_estimates``: also return every agent's estimation errors at t = T
+    (:mod:`oacmab.sim.estimates`).
     """
 
     index: int
@@ -25,3 +27,4 @@ class ScenarioPlan:
     agents: tuple[AgentSpec, ...]
     columns: dict[str, Any]
     seed_index: int
+    record_estimates: bool = False

@@ -21,13 +21,23 @@ import datetime as _dt
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..atomic import TMP_PREFIX, atomic_write, fsync_dir
 from ..errors import StorageError
-from .layout import DATA_FILES, INTEGRITY_FILE, QUARANTINE, RUNS, run_dir_name, run_key, schema_for
+from .layout import (
+    DATA_FILES,
+    INTEGRITY_FILE,
+    OPTIONAL_FILES,
+    QUARANTINE,
+    RUNS,
+    run_dir_name,
+    run_key,
+    schema_for,
+)
 
 #: Version of the integrity record.
 INTEGRITY_FORMAT = 1
@@ -51,12 +61,14 @@ def file_record(path: Path) -> dict[str, Any]:
 
 
 def write_integrity(run_dir: Path, key: tuple[int, int]) -> dict[str, Any]:
-    """Write ``integrity.json`` for the data files in ``run_dir`` (run ``key``); return it."""
+    """Write ``integrity.json`` for the data files in ``run_dir`` (run ``key``: every one of
+    :data:`DATA_FILES` and those of :data:`OPTIONAL_FILES` it holds); return it."""
+    names = [*DATA_FILES, *(n for n in OPTIONAL_FILES if (run_dir / n).is_file())]
     record = {
         "format": INTEGRITY_FORMAT,
         "scenario_index": key[0],
         "run_index": key[1],
-        "files": {name: file_record(run_dir / name) for name in DATA_FILES},
+        "files": {name: file_record(run_dir / name) for name in names},
     }
     atomic_write(run_dir / INTEGRITY_FILE, json.dumps(record, indent=2) + "\n")
     return record
@@ -78,7 +90,7 @@ def _check_file(path: Path, expected_rows: int | None) -> tuple[str | None, int]
     wanted = schema_for(name)
     got = [(f.name, f.type) for f in schema]
     if got != [(f.name, f.type) for f in wanted]:
-        other = [n for n in DATA_FILES if n != name]
+        other = [n for n in DATA_FILES + OPTIONAL_FILES if n != name]
         for candidate in other:
             if got == [(f.name, f.type) for f in schema_for(candidate)]:
                 return f"{name}: holds a {candidate} table (wrong schema)", 0
@@ -125,11 +137,14 @@ def check_run(
     checksum: bool = False,
     expected_steps_rows: int | None = None,
     deep: bool = False,
+    required: Sequence[str] = (),
 ) -> str | None:
     """The first problem of run directory ``run_dir`` (run ``key``), or None if it is sound.
 
-    Always: the record, the files, their footers, schemas, row counts and sizes. ``checksum``:
-    also their SHA-256. ``deep``: also decode every page (Parquet page checksums)."""
+    Always: the record, the files, their footers, schemas, row counts and sizes (the data files,
+    the optional ones the record lists, and ``required``, optional files the config asks for).
+    ``checksum``: also their SHA-256. ``deep``: also decode every page (Parquet page
+    checksums)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -143,7 +158,11 @@ def check_run(
             if all(isinstance(k, int) for k in recorded_key)
             else f"{INTEGRITY_FILE} names no run"
         )
-    for name in DATA_FILES:
+    for name in required:
+        if name not in record["files"]:
+            return f"no {name} (the config records it; the run was written without it)"
+    listed = [n for n in OPTIONAL_FILES if n in record["files"]]
+    for name in [*DATA_FILES, *listed]:
         entry = record["files"][name]
         expected = expected_steps_rows if name == DATA_FILES[0] else None
         path = run_dir / name
@@ -188,11 +207,13 @@ def scan_runs(
     shape: tuple[int, int] | None = None,
     deep: bool = False,
     upgrade: bool = False,
+    required: Sequence[str] = (),
 ) -> Scan:
     """Check every entry of ``directory/runs`` (see :func:`check_run`).
 
     ``shape = (n_scenarios, runs)``: run directories outside it are stray. ``upgrade``: a run
     directory without a record whose files pass the footer, schema and row checks gets one.
+    ``required``: optional files (:data:`OPTIONAL_FILES`) every run must hold.
     """
     runs = Path(directory) / RUNS
     scan = Scan()
@@ -211,7 +232,12 @@ def scan_runs(
             )
             continue
         problem = check_run(
-            entry, key, checksum=checksum, expected_steps_rows=expected_steps_rows, deep=deep
+            entry,
+            key,
+            checksum=checksum,
+            expected_steps_rows=expected_steps_rows,
+            deep=deep,
+            required=required,
         )
         if problem is not None and problem.startswith(f"no {INTEGRITY_FILE}") and upgrade:
             if check_files(entry, expected_steps_rows) is None:

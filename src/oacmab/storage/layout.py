@@ -15,12 +15,18 @@ RUNS = "runs"
 TMP_PREFIX = ".tmp-"  # the prefix of every temporary (oacmab.atomic.TMP_PREFIX)
 STEPS_FILE = "steps.parquet"
 REPORTS_FILE = "reports.parquet"
+#: One row per agent: its estimation errors at the last step (only when the config sets
+#: ``record_estimates``; :mod:`oacmab.sim.estimates`).
+ESTIMATES_FILE = "estimates.parquet"
 #: The integrity record of a run directory: row count, size and SHA-256 of each data file.
 INTEGRITY_FILE = "integrity.json"
 #: Where damaged, incomplete or stray run directories are moved (never deleted).
 QUARANTINE = "quarantine"
-#: The data files of a run directory, in the order they are written.
+#: The data files of every run directory, in the order they are written.
 DATA_FILES = (STEPS_FILE, REPORTS_FILE)
+#: Data files a run directory holds when its config asks for them (recorded in its integrity
+#: record when written).
+OPTIONAL_FILES = (ESTIMATES_FILE,)
 
 #: Scenario-level columns added to every row of both tables, then the run index.
 SCENARIO_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -59,6 +65,14 @@ REPORT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("learned_fp", "float64"),
 )
 
+#: Columns of ``estimates`` that come from the simulation (:mod:`oacmab.sim.estimates`).
+ESTIMATE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("agent", "string"),
+    ("t", "int64"),
+    ("predictive_tv", "float64"),
+    ("preferred_error", "float64"),
+)
+
 _RUN_DIR = re.compile(r"^s(\d{3,})_r(\d{5,})$")
 
 
@@ -83,7 +97,9 @@ def schema_for(filename: str) -> pa.Schema:
         return steps_schema()
     if filename == REPORTS_FILE:
         return reports_schema()
-    raise ValueError(f"{filename!r} is not a results file: {DATA_FILES}")
+    if filename == ESTIMATES_FILE:
+        return estimates_schema()
+    raise ValueError(f"{filename!r} is not a results file: {DATA_FILES + OPTIONAL_FILES}")
 
 
 def _schema(columns: Sequence[tuple[str, str]]) -> pa.Schema:
@@ -102,6 +118,11 @@ def steps_schema() -> pa.Schema:
 def reports_schema() -> pa.Schema:
     """Arrow schema of ``reports.parquet``; ``gamma1`` is NaN unless the fusion is PSDA."""
     return _schema(SCENARIO_COLUMNS + REPORT_COLUMNS)
+
+
+def estimates_schema() -> pa.Schema:
+    """Arrow schema of ``estimates.parquet``: scenario columns, run, then the errors."""
+    return _schema(SCENARIO_COLUMNS + ESTIMATE_COLUMNS)
 
 
 def tidy_table(frame: pd.DataFrame, columns: dict[str, Any], schema: pa.Schema) -> pa.Table:

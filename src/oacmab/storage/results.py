@@ -6,6 +6,8 @@ Layout of ``DIR`` (written by :func:`oacmab.runner.run_sweep`)::
     DIR/runs/s{scenario:03d}_r{run:05d}/   one finished run (renamed into place atomically)
         steps.parquet                      one row per (agent, t)
         reports.parquet                    one row per report delivered to a fusing agent
+        estimates.parquet                  one row per agent: its estimation errors at t = T
+                                           (only when the config sets record_estimates)
         integrity.json                     rows, bytes and SHA-256 of both files
     DIR/runs/.tmp-*                        a run being written (removed when a sweep starts)
     DIR/quarantine/                        damaged or stray run directories moved aside
@@ -31,12 +33,14 @@ from ..atomic import atomic_directory, atomic_write
 from ..errors import ResultsError, StorageError
 from .integrity import check_run, write_integrity
 from .layout import (
+    ESTIMATES_FILE,
     INTEGRITY_FILE,
     MANIFEST,
     REPORTS_FILE,
     RUNS,
     STEPS_FILE,
     TMP_PREFIX,
+    estimates_schema,
     reports_schema,
     run_dir_name,
     run_key,
@@ -61,22 +65,31 @@ def ensure_runs_directory(directory: str | Path) -> Path:
 
 
 def write_run(
-    directory: str | Path, scenario_index: int, run_index: int, steps: pa.Table, reports: pa.Table
+    directory: str | Path,
+    scenario_index: int,
+    run_index: int,
+    steps: pa.Table,
+    reports: pa.Table,
+    estimates: pa.Table | None = None,
 ) -> Path:
     """Write one finished run atomically: a temporary directory in ``runs/``, then a rename.
 
-    Both tables (zstd, with Parquet page checksums) and the integrity record are written and
-    fsynced before the rename. Returns the final directory. A process killed at any moment
-    leaves either the complete run under its final name, or a ``.tmp-*`` directory that
-    :func:`clean_temporary` removes. Any OSError is a :class:`StorageError` naming the path.
+    The tables (zstd, with Parquet page checksums; ``estimates`` when given) and the integrity
+    record are written and fsynced before the rename. Returns the final directory. A process
+    killed at any moment leaves either the complete run under its final name, or a ``.tmp-*``
+    directory that :func:`clean_temporary` removes. Any OSError is a :class:`StorageError`
+    naming the path.
     """
     import pyarrow.parquet as pq
 
     runs = ensure_runs_directory(directory)
     key = (scenario_index, run_index)
     final = runs / run_dir_name(*key)
+    tables = [(steps, STEPS_FILE), (reports, REPORTS_FILE)]
+    if estimates is not None:
+        tables.append((estimates, ESTIMATES_FILE))
     with atomic_directory(final) as tmp:
-        for table, filename in ((steps, STEPS_FILE), (reports, REPORTS_FILE)):
+        for table, filename in tables:
             pq.write_table(table, tmp / filename, compression="zstd", write_page_checksum=True)
         write_integrity(tmp, key)
     return final
@@ -159,6 +172,12 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict) or "config_hash" not in data or "config" not in data:
         raise ResultsError(f"{path}: not an oacmab manifest (no config_hash)")
     return data
+
+
+def required_files(config: dict[str, Any]) -> tuple[str, ...]:
+    """The optional data files every run of a sweep must hold, from its normalised config
+    (the manifest's ``config``): ``estimates.parquet`` when it sets ``record_estimates``."""
+    return (ESTIMATES_FILE,) if config.get("record_estimates", False) else ()
 
 
 def _expected_steps_rows(manifest: dict[str, Any]) -> int | None:
@@ -251,6 +270,25 @@ def load_reports(directory: str | Path, columns: Sequence[str] | None = None) ->
         reports_schema(),
         ("scenario", "agent", "run", "step_arrive", "step_ref", "site"),
         columns,
+    )
+
+
+def load_estimates(directory: str | Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """Every agent's estimation errors at t = T in every finished run of a sweep whose config
+    sets ``record_estimates`` (:mod:`oacmab.sim.estimates`), one row per (scenario, agent, run).
+
+    Sorted like :func:`load_results`. Columns: the scenario columns and run, agent, t,
+    predictive_tv (the mean over the sites of the total-variation distance between the
+    predictive label distribution and the true one), preferred_error (the mean absolute error
+    of the preferred label's predicted probability). :class:`ResultsError` when the sweep
+    records no estimates."""
+    if not required_files(read_manifest(directory)["config"]):
+        raise ResultsError(
+            f"{directory}: the sweep records no estimates (its config does not set "
+            "record_estimates = true)"
+        )
+    return _load(
+        directory, ESTIMATES_FILE, estimates_schema(), ("scenario", "agent", "run"), columns
     )
 
 
