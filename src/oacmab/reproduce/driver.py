@@ -4,6 +4,9 @@ Layout of ``DIR``::
 
     DIR/<experiment>/            results of a sweep experiment (the runner's layout: manifest,
                                  runs/...), or of the single-run posterior study
+    DIR/varying-fp/runs/*/estimates.parquet
+                                 every agent's estimation error at t = T (the config's
+                                 record_estimates; report.md's estimates statement)
     DIR/figures/<figure>.png|pdf the paper's figures
     DIR/report.md                each statement of Sec. IV-C with the measured numbers
     DIR/final_regrets.parquet    one row per (experiment, scenario, agent, run): the final
