@@ -22,7 +22,9 @@ others alike. The second measure is the preferred label's absolute error
 (:func:`oacmab.policy.efe.mixand_outcome_terms`): :math:`q_k(o) = \sum_u w_u
 \mathcal{C}_u(o)` with :math:`\mathcal{C}_u(o)` the Laplace evidence of mixand u, renormalised
 over the F labels. It is deterministic (no draw from any generator), so recording it changes
-no simulation stream.
+no simulation stream. The beliefs are the Laplace/mixture beliefs the core keeps for every
+agent; a count-based policy (``dts``, ``klucb``, ...) decides on its own counts, which this
+does not measure.
 """
 
 from __future__ import annotations

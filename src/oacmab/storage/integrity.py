@@ -243,7 +243,7 @@ def scan_runs(
             if check_files(entry, expected_steps_rows) is None:
                 write_integrity(entry, key)
                 scan.upgraded.append(entry)
-                problem = None
+                problem = check_run(entry, key, required=required)  # the files it must hold
         if problem is None:
             scan.ok[key] = entry
         else:
