@@ -28,7 +28,7 @@ import math
 import typing
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Self, TypeVar
 
 import numpy as np
 
@@ -196,8 +196,14 @@ class Component:
         return {f.name: getattr(self, f.name) for f, _, _ in params_of(type(self))}
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"name": short name, "params": {...}}``: how saved agents store a component."""
+        """``{"name": short name, "params": {...}}``: how saved agents store a component (a
+        component with state that is not a parameter adds it, :meth:`restored` reads it)."""
         return {"name": self.name, "params": self.params()}
+
+    def restored(self, data: dict[str, Any]) -> Self:
+        """This component with the state :meth:`to_dict` stored beside its parameters in
+        ``data`` (none here); a ``ValueError`` when that state is malformed."""
+        return self
 
 
 class Registry(Generic[_C]):
@@ -267,4 +273,4 @@ class Registry(Generic[_C]):
         params = data.get("params", {})
         if not isinstance(params, dict):
             raise ValueError(f"{self.role} params must be a table, got {params!r}")
-        return self.create(data["name"], **params)
+        return self.create(data["name"], **params).restored(data)

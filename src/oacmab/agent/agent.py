@@ -652,6 +652,22 @@ def _components_v1(meta: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def restore_generator(state: Any) -> np.random.Generator:
+    """The generator whose bit generator's state is ``state`` (``bit_generator.state``, as
+    saved files and mission snapshots store a VB-IS generator); a ``ValueError`` otherwise."""
+    if not isinstance(state, dict) or "bit_generator" not in state:
+        raise ValueError("update_rng must be a bit generator's state")
+    gen = getattr(np.random, str(state["bit_generator"]), None)
+    if not isinstance(gen, type) or not issubclass(gen, np.random.BitGenerator):
+        raise ValueError(f"update_rng names no bit generator: {state['bit_generator']!r}")
+    bits = gen()
+    try:
+        bits.state = state
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"update_rng is not a {state['bit_generator']} state: {exc}") from None
+    return np.random.Generator(bits)
+
+
 def _load(path: Path) -> Agent:
     with np.load(path, allow_pickle=False) as data:
         if "meta" not in data:
@@ -684,17 +700,7 @@ def _load(path: Path) -> Agent:
             if "belief" in meta:  # optional: agents with shared beliefs or VB-IS updates
                 parts["belief"] = BeliefModel(**meta["belief"])
             if "update_rng" in meta:  # the VB-IS generator, where it stopped
-                state = meta["update_rng"]
-                if not isinstance(state, dict) or "bit_generator" not in state:
-                    raise ValueError("update_rng must be a bit generator's state")
-                gen = getattr(np.random, str(state["bit_generator"]), None)
-                if not isinstance(gen, type) or not issubclass(gen, np.random.BitGenerator):
-                    raise ValueError(
-                        f"update_rng names no bit generator: {state['bit_generator']!r}"
-                    )
-                bits = gen()
-                bits.state = state
-                parts["update_rng"] = np.random.Generator(bits)
+                parts["update_rng"] = restore_generator(meta["update_rng"])
         elif fmt == _FORMAT_1:
             parts = _components_v1(meta)
         else:

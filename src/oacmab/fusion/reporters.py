@@ -163,6 +163,32 @@ class EMFP(Reporter):
     def fp_rate_estimate(self) -> float:
         return self.b / (self.a + self.b) if self.fp_rate is None else self.fp_rate
 
+    def to_dict(self) -> dict[str, Any]:
+        """The parameters and, beside them, the remembered reports (``[[site, label,
+        context], ...]``), so a saved agent or a mission snapshot refits on all of them."""
+        reports = [[k, f, list(x)] for k, f, x in self.reports]
+        return {**super().to_dict(), "reports": reports}
+
+    def restored(self, data: dict[str, Any]) -> EMFP:
+        """This reporter with the reports stored by :meth:`to_dict` (none stored: none)."""
+        raw = data.get("reports", [])
+        entries = []
+        ok = isinstance(raw, list)
+        for entry in raw if ok else ():
+            ok = (
+                isinstance(entry, list)
+                and len(entry) == 3
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in entry[:2])
+                and isinstance(entry[2], list)
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in entry[2])
+            )
+            if not ok:
+                break
+            entries.append((int(entry[0]), int(entry[1]), tuple(float(v) for v in entry[2])))
+        if not ok:
+            raise ValueError("em reporter: reports must be [[site, label, [context...]], ...]")
+        return dataclasses.replace(self, reports=tuple(entries))
+
     def remember(self, site: int, label: int, context: FloatArray) -> EMFP:
         """This reporter with one more positive report of ``label`` at ``site`` (context (C,))."""
         entry = (int(site), int(label), tuple(float(v) for v in context))

@@ -131,11 +131,14 @@ class Embedded(Backend):
                 )
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
-            if not np.array_equal(agent.contexts, fresh.contexts) or set(agent.reporters) != set(
-                fresh.reporters
+            if (
+                not np.array_equal(agent.contexts, fresh.contexts)
+                or set(agent.reporters) != set(fresh.reporters)
+                or agent.model.belief != fresh.model.belief
             ):
                 raise ConfigError(
-                    f"{state}: written for another mission (other contexts or reporters)"
+                    f"{state}: written for another mission (other contexts, reporters or "
+                    "belief settings)"
                 )
             self.agent, self.restored = agent, True
         else:

@@ -40,6 +40,11 @@ ROW_BYTES = 3 * 200
 #: Covariance-sized arrays per mixand: the covariance and its factor (the Laplace solver works
 #: in the F-dimensional logit space, so its workspace is small).
 MATRICES_PER_MIXAND = 2
+#: Arrays of n x F draws a VB-IS logit problem of n draws per stage holds at once: its noise
+#: (3), the VB stage's and the IS stage's working arrays (the IS stage works on 2n draws);
+#: the peak of tracemalloc over one update (noise included) is 16.4 to 17.7 of them (8
+#: problems, F = 3, 4, 6, n = 2048), rounded up.
+VBIS_ARRAYS_PER_PROBLEM = 20
 #: The most a mission of the mission service may hold in beliefs (:func:`belief_bytes` of its
 #: sites, labels, context size and reducer), so that one mission file cannot exhaust the memory
 #: of the server that serves it beside the others.
@@ -62,18 +67,28 @@ def belief_bytes(n_sites: int, n_context: int, n_labels: int, max_components: in
     return n_sites * mixands * (MATRICES_PER_MIXAND * d * d + 4 * d) * 8
 
 
+def vbis_bytes(n_labels: int, max_components: int | None, n_samples: int | None) -> int:
+    """Peak working bytes of one VB-IS belief update (0 under Laplace: ``n_samples`` None): up
+    to ``max_components`` mixands (None: one) times F - 1 logit problems each (a negative
+    report naming one label: a problem per label it does not name), each holding :data:`VBIS_ARRAYS_PER_PROBLEM` arrays of
+    ``n_samples`` x F float64 at once. A shared belief (``belief.sharing``) changes neither
+    this nor :func:`belief_bytes`: the batch core keeps the one mixture in every site's slot."""
+    if n_samples is None:
+        return 0
+    problems = (1 if max_components is None else max_components) * max(n_labels - 1, 1)
+    return problems * VBIS_ARRAYS_PER_PROBLEM * n_samples * n_labels * 8
+
+
 def run_bytes(plan: ScenarioPlan, horizon: int) -> tuple[int, int]:
     """(worker bytes, table bytes) of one run of scenario ``plan``."""
     scenario = plan.scenario
     beliefs = 0
     for agent in plan.agents:
         one = agent.keeps_one_gaussian(plan.channel)
-        beliefs += belief_bytes(
-            scenario.n_sites,
-            scenario.n_context,
-            scenario.n_labels,
-            None if one else agent.reducer.max_components,
-        )
+        m = None if one else agent.reducer.max_components
+        beliefs += belief_bytes(scenario.n_sites, scenario.n_context, scenario.n_labels, m)
+        if agent.belief.update == "vbis":
+            beliefs += vbis_bytes(scenario.n_labels, m, agent.belief.vbis_samples)
     rows = 2 * horizon * len(plan.agents)  # steps plus at most as many reports
     tables = rows * ROW_BYTES
     return beliefs + tables, tables

@@ -269,6 +269,7 @@ class _Service:
             "policy": spec.policy.name,
             "fusion": spec.fusion.name,
             "fp_rate": spec.fusion.fp_rate,
+            "belief": spec.belief.model_dump(mode="json"),
             "reporters": reporters,
             "simulated_users": spec.simulated_users,
         }

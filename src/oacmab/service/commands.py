@@ -140,7 +140,8 @@ def _create(args: argparse.Namespace) -> int:
     info = store.require_mission(spec.name)
     print(
         f"created mission {spec.name!r}: K = {spec.n_sites} sites, F = {spec.n_labels} "
-        f"labels, policy {spec.policy.name}, fusion {spec.fusion.name}; its log key is "
+        f"labels, policy {spec.policy.name}, fusion {spec.fusion.name}, beliefs "
+        f"{spec.belief.sharing} by {spec.belief.update}; its log key is "
         f"{store.keys.path(spec.name, info.key_id)} (back it up)"
     )
     return 0

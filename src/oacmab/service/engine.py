@@ -26,7 +26,7 @@ import numpy as np
 from scipy.special import softmax
 
 from ..agent import Agent
-from ..agent.agent import LOG_ENTRIES, agent_checksum
+from ..agent.agent import LOG_ENTRIES, agent_checksum, restore_generator
 from ..fusion import REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
 from .mission import MissionSpec, parse_mission
@@ -219,6 +219,8 @@ class MissionState:
             "preferred_label": a.preferred_label,
             "reporters": {n: r.to_dict() for n, r in a.reporters.items()},
         }
+        if a.update_rng is not None:  # VB-IS: its generator, where it stopped
+            meta["update_rng"] = a.update_rng.bit_generator.state
         arrays: dict[str, np.ndarray] = {
             "meta": np.array(json.dumps(meta, sort_keys=True)),
             "counts": a.counts,
@@ -265,6 +267,12 @@ class MissionState:
         if set(meta["reporters"]) != set(a.reporters):
             raise ValueError("other reporters than the mission declares")
         a.reporters = {n: REPORTERS.from_dict(meta["reporters"][n]) for n in a.reporters}
+        if (a.update_rng is None) != ("update_rng" not in meta):
+            raise ValueError(
+                "a VB-IS generator state where the mission has none, or none where it has"
+            )
+        if a.update_rng is not None:
+            a.state = a.state.replace(update_rngs=(restore_generator(meta["update_rng"]),))
         for name in ("n_events", "n_decisions", "n_steps"):
             if not isinstance(meta[name], int) or meta[name] < 0:
                 raise ValueError(f"{name} must be a non-negative integer")
@@ -278,7 +286,9 @@ class MissionState:
 
     def event_digest(self, kind: str, site: int, gamma1: float | None) -> str:
         """The digest the last event of ``kind`` at ``site`` had if nothing changed the site
-        since (decision: the last decision's; ``gamma1`` of a report as stored)."""
+        since (decision: the last decision's; ``gamma1`` of a report as stored; unless
+        :attr:`sites_apart`, the digest the last event at any site had, as it covers them
+        all)."""
         if kind == "decision":
             assert self.last_site is not None
             return _digest(self.n_decisions, self.last_site, self.scores)
@@ -286,9 +296,21 @@ class MissionState:
             return self._site_digest(site)
         return _digest(gamma1, self._site_digest(site))
 
+    @property
+    def sites_apart(self) -> bool:
+        """Whether an event changes the beliefs of its own site only (per-site beliefs); with
+        any other ``belief.sharing`` (one shared Theta, ...) one site's reading may move every
+        site's belief, and an event's digest covers them all (:meth:`_site_digest`)."""
+        return self.agent.model.belief.sharing == "per-site"
+
     def _site_digest(self, k: int) -> str:
-        b = self.agent.beliefs[k]
+        """The digest of site ``k`` after an event there: its belief and counts, or, unless
+        :attr:`sites_apart`, every site's beliefs and counts (what the event may change)."""
         a = self.agent
+        if not self.sites_apart:
+            parts = [np.asarray(x) for b in a.beliefs for x in (b.weights, b.means, b.covs)]
+            return _digest(*parts, np.asarray(a.counts), np.asarray(a.successes))
+        b = a.beliefs[k]
         return _digest(
             np.asarray(b.weights),
             np.asarray(b.means),

@@ -56,7 +56,7 @@ def explain_state(state: MissionState) -> dict[str, Any]:
         "efe": None,
     }
     if isinstance(policy, ActiveInference):
-        terms = policy.efe_terms_batch(agent.state.view())
+        terms = policy.efe_terms_batch(agent.state.view(agent.model.belief.shared))
         out["risk"] = [_num(v) for v in terms.risk[0]]
         out["ambiguity"] = [_num(v) for v in terms.ambiguity[0]]
         out["efe"] = [_num(v) for v in terms.efe[0]]

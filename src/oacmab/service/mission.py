@@ -29,16 +29,24 @@ Example (``examples/mission.toml``)::
     max_components = 10
 
     [reporters.ana]                    # optional: the scientists (token users) as reporters,
-    name = "learned"                   # each with a given FP ("given", params.fp_rate) or
-                                       # one learned online ("learned", params a, b, quantile)
+    name = "learned"                   # each with a given FP ("given", params.fp_rate), one
+                                       # learned online ("learned", params a, b, quantile) or
+                                       # refitted by EM over its reports ("em", params a, b)
+
+    [belief]                           # optional: what the beliefs are over and their update
+    sharing = "per-site"               # per-site: each site its own Theta_k; shared: one Theta
+    update = "laplace"                 # laplace, or vbis (VB-IS, vbis_samples draws a stage)
 
 Every field is validated once, here; a mistake raises :class:`~oacmab.errors.ConfigError`
 naming the field (``sites[2].x: ...``). The component sections are not declared here: the
 parameters of ``[policy]``, ``[fusion]``, ``[reduction]`` and ``[reporters.*]`` are validated
 by the models the sweep config's schema builder derives from the registered components
-(:func:`oacmab.config.schema.registry_section`), so a default, bound or doc exists once, on the
-component. A validated mission is an :class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.
-agent_spec`) plus its sites and declared reporters.
+(:func:`oacmab.config.schema.registry_section`), and ``[prior]`` and ``[belief]`` by the models
+it derives from :class:`~oacmab.agent.IsotropicPrior` and :class:`~oacmab.batch.BeliefModel`
+(the sweep config's ``belief.prior_*``, ``belief.update``, ``belief.sharing``,
+``belief.vbis_samples``), so a default, bound or doc exists once, on the component. A
+validated mission is an :class:`~oacmab.sim.AgentSpec` (:meth:`MissionSpec.agent_spec`) plus
+its sites and declared reporters.
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ from pydantic import (
 )
 
 from ..agent import Agent, IsotropicPrior, Preference
+from ..batch import BeliefModel
 from ..component import ParamError
 from ..config.messages import FieldError, format_validation_error
 from ..config.schema import SCENARIO_RESOLVED, component_fields, registry_section
@@ -69,7 +78,8 @@ from ..errors import ConfigError
 from ..fusion import FUSIONS, PSDA, REPORTERS, Reporter
 from ..policy import POLICIES
 from ..reduction import REDUCERS
-from ..runner.resources import MISSION_MEMORY_MAX, belief_bytes, format_bytes
+from ..runner.resources import MISSION_MEMORY_MAX, belief_bytes, format_bytes, vbis_bytes
+from ..sim.simulate import update_seed
 from ..sim.specs import AgentSpec
 
 __all__ = ["MissionSpec", "load_mission", "load_stored", "parse_mission"]
@@ -210,6 +220,12 @@ Prior = create_model(
     __doc__="``[prior]``: the isotropic prior of every site (IsotropicPrior).",
     **component_fields(IsotropicPrior),
 )
+Belief = create_model(
+    "Belief",
+    __base__=_Strict,
+    __doc__="``[belief]``: what the beliefs are over and how they are updated (BeliefModel).",
+    **component_fields(BeliefModel),
+)
 _PREFERENCE = component_fields(Preference)["epsilon"]
 
 
@@ -235,6 +251,8 @@ class MissionSpec(_Strict):
     fusion: FusionSection = Field(default_factory=FusionSection)
     reduction: ReductionSection = Field(default_factory=ReductionSection)
     preference_epsilon: float = _PREFERENCE[1]
+    #: unset (files before it): BeliefModel's defaults, per-site beliefs updated by Laplace
+    belief: Belief = Field(default_factory=Belief)
     reporters: dict[str, ReporterSection] = Field(default_factory=dict)
     #: token users whose reports come from a simulator (``oacmab mission simulate``); the page
     #: names them as simulated
@@ -312,6 +330,7 @@ class MissionSpec(_Strict):
             _build("prior", IsotropicPrior, **self.prior.model_dump()),
             _build("preference_epsilon", Preference, epsilon=self.preference_epsilon),
             assumed_fp_rate=self.fusion.fp_rate,
+            belief=_build("belief", BeliefModel, **self.belief.model_dump()),
         )
 
     def declared_reporters(self) -> dict[str, Reporter]:
@@ -323,18 +342,37 @@ class MissionSpec(_Strict):
         """The mission's agent, every site at its prior: made by :meth:`agent_spec` as in a
         simulation (a mission knows no true FP: the assumed one stands in for it), with each
         scientist declared with their own reporter model (an AgentSpec declares one model
-        for all)."""
-        agent = self.agent_spec().make_agent(
+        for all). Its VB-IS draws (``belief.update = "vbis"``) come from the generator the
+        simulator gives the same agent in the run of ``SeedSequence(seed)``
+        (:func:`~oacmab.sim.simulate.update_seed`), so a mission flown with the simulator's
+        readings and reports reproduces its beliefs bit for bit."""
+        spec = self.agent_spec()
+        rng = (
+            np.random.default_rng(update_seed(np.random.SeedSequence(self.seed), spec.name))
+            if spec.belief.update == "vbis"
+            else None
+        )
+        agent = spec.make_agent(
             np.asarray(self.contexts, dtype=float),
             self.n_labels,
             self.preferred_index,
             self.fusion.fp_rate,
+            update_rng=rng,
         )
         agent.reporters = self.declared_reporters()
         return agent
 
     def to_json(self) -> str:
-        return json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        """The mission file as stored: every field with its defaults filled in, except
+        ``belief``, which holds only the settings given (none: no ``belief`` entry, the JSON of
+        a mission before the section existed, so its digest and snapshots stay valid)."""
+        data = self.model_dump(mode="json")
+        belief = self.belief.model_dump(mode="json", exclude_defaults=True)
+        if belief:
+            data["belief"] = belief
+        else:
+            del data["belief"]
+        return json.dumps(data, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> MissionSpec:
@@ -379,15 +417,25 @@ def _check_memory(spec: MissionSpec, source: str) -> None:
     :data:`~oacmab.runner.resources.MISSION_MEMORY_MAX` (the sweep runner's estimate,
     :func:`~oacmab.runner.resources.belief_bytes`)."""
     m = spec.reduction.params.get("max_components")
-    need = belief_bytes(spec.n_sites, spec.n_context, spec.n_labels, m)
-    if need > MISSION_MEMORY_MAX:
-        d = spec.n_context * spec.n_labels
+    beliefs = belief_bytes(spec.n_sites, spec.n_context, spec.n_labels, m)
+    d = spec.n_context * spec.n_labels
+    if beliefs > MISSION_MEMORY_MAX:
         raise ConfigError(
             f"{source}: reduction.max_components = {m}: K = {spec.n_sites} sites of up to "
             f"{2 * m if m else 1} mixands of dimension C F = {d} need an "
-            f"estimated {format_bytes(need)}, above the limit of "
+            f"estimated {format_bytes(beliefs)}, above the limit of "
             f"{format_bytes(MISSION_MEMORY_MAX)} per mission: use a smaller max_components, "
             "fewer sites, labels or context features"
+        )
+    n = spec.belief.vbis_samples if spec.belief.update == "vbis" else None
+    update = vbis_bytes(spec.n_labels, m, n)
+    if beliefs + update > MISSION_MEMORY_MAX:
+        raise ConfigError(
+            f"{source}: belief.vbis_samples = {n}: one VB-IS update of up to "
+            f"{m or 1} mixands and F = {spec.n_labels} labels needs an estimated "
+            f"{format_bytes(update)} beside the beliefs' {format_bytes(beliefs)}, above the "
+            f"limit of {format_bytes(MISSION_MEMORY_MAX)} per mission: use fewer vbis_samples "
+            "or a smaller max_components"
         )
 
 

@@ -7,7 +7,9 @@ the two newest are kept. A state rebuilt (at a restart, or when the cache does n
 log) starts from the newest snapshot that passes every check against the log
 (:func:`newest_consistent`, :func:`check_snapshot`): its checksum; its running digest equal to
 the one the log's event digests give; every site's beliefs and counts giving the digest of the
-last event that changed that site (and the prior's where none did); the last decision's
+last event that changed that site (and the prior's where none did; where one site's event may
+change every site's belief, as a shared belief's does, its digest covers every site and the
+last event's is checked); the last decision's
 digest; the visit, report and decision counts of the log. A snapshot that fails any check is
 logged and ignored: never trusted over the log.
 """
@@ -143,7 +145,10 @@ def check_snapshot(
         raise ValueError("its visit or report counts are not the log's")
     if state.agent.n_steps != int(tally.visits.sum()):
         raise ValueError("its step count is not the log's")
-    for k in range(n_sites):
+    # per-site beliefs: each site's last event; otherwise an event's digest covers every
+    # site, and the last event's (or the prior's) checks them all
+    sites = range(n_sites) if state.sites_apart else [tally.last_site]
+    for k in sites:
         kind, gamma1, digest = tally.last.get(k, ("observation", None, priors[k]))
         if state.event_digest(kind, k, gamma1) != digest:
             raise ValueError(f"site {k}: its beliefs do not give the log's digest")
@@ -158,6 +163,7 @@ class _LogTally:
         self.reports = np.zeros(n_sites, dtype=np.int64)
         self.last: dict[int, tuple[str, float | None, str]] = {}
         self.last_decision: str | None = None
+        self.last_site = 0  # the site of the last reading or report (0: none yet)
         self.n_decisions = 0
         self.chain = ""
 
@@ -169,3 +175,4 @@ class _LogTally:
         else:
             (self.visits if kind == "observation" else self.reports)[site] += 1
             self.last[site] = (kind, gamma1, digest)
+            self.last_site = site
