@@ -218,7 +218,8 @@ def test_the_mission_engine_is_the_simulator(name: str) -> None:
     assert out.gamma1 == res.reports["gamma1"].tolist() and len(out.gamma1) > 0
     if user is not None:
         assert fps == res.reports["learned_fp"].tolist()
-        assert len(state.agent.reporters[user].reports) == len(fps)
+        learned = state.agent.reporters[user]
+        assert isinstance(learned, EMFP) and len(learned.reports) == len(fps)
     if spec.belief.sharing == "shared":  # one belief, in every site's slot
         first = state.agent.beliefs[0]
         assert all(np.array_equal(b.covs, first.covs) for b in state.agent.beliefs)

@@ -19,7 +19,8 @@ from oacmab.sim.scenario import Scenario
 from oacmab.sim.simulate import simulate
 from oacmab.sim.specs import AgentSpec, ChannelSpec
 
-from .conftest import LiveServer, Mission, cli
+from .conftest import LiveServer, Mission, cli, make_mission
+from .test_belief import SEED, SETTINGS, example, simulated, toml
 
 CLIENTS, PER_CLIENT = 16, 50
 
@@ -133,10 +134,8 @@ def test_mission_simulate_equals_simulate(live: tuple[LiveServer, Mission], tmp_
         server.url,
         "--mission",
         m.name,
-        "--robot-token",
-        m.tokens["robot"],
-        "--scientist-token",
-        m.tokens["scientist"],
+        f"--robot-token={m.tokens['robot']}",  # a token may begin with "-"
+        f"--scientist-token={m.tokens['scientist']}",
         "--seed",
         str(seed),
         "--horizon",
@@ -169,6 +168,41 @@ def test_mission_simulate_equals_simulate(live: tuple[LiveServer, Mission], tmp_
     np.testing.assert_allclose(served["regret"], res.steps["regret"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(served["gamma1"], res.reports["gamma1"], rtol=0, atol=1e-12)
     assert len(served["gamma1"]) > 0
+    assert cli("mission", "replay", m.name, "--db", m.url).returncode == 0
+
+
+@pytest.mark.parametrize("name", ["shared", "vbis-em"])
+def test_mission_simulate_equals_simulate_with_belief_settings(
+    db_url: str, tmp_path: Path, name: str
+) -> None:
+    """A mission with a shared belief, or with VB-IS updates and an EM reporter, flown over
+    HTTP by ``mission simulate`` decides and fuses as ``simulate()`` with the same settings
+    does, bit for bit; its log replays."""
+    path = tmp_path / "m.toml"
+    path.write_text(toml(example(**SETTINGS[name])))
+    m = make_mission(db_url, path)
+    server = LiveServer(m.url, tmp_path / "server.log")
+    server.start()
+    out = tmp_path / "run.json"
+    try:
+        run = cli(
+            "mission",
+            "simulate",
+            *("--url", server.url, "--mission", m.name),
+            f"--robot-token={m.tokens['robot']}",  # a token may begin with "-"
+            f"--scientist-token={m.tokens['scientist']}",
+            *("--seed", str(SEED), "--horizon", "12", "--fp-rate", "0.2"),
+            *("--downlink-interval", "3", "--report-delay", "1", "--out", str(out)),
+        )
+    finally:
+        server.stop()
+    assert run.returncode == 0, run.stderr
+    served = json.loads(out.read_text())
+    res, _, _ = simulated(SETTINGS[name], 12)
+    assert served["arms"] == res.steps["arm"].tolist()
+    assert served["labels"] == res.steps["label"].tolist()
+    assert served["gamma1"] == res.reports["gamma1"].tolist() and len(served["gamma1"]) > 0
+    np.testing.assert_allclose(served["regret"], res.steps["regret"], rtol=0, atol=1e-12)
     assert cli("mission", "replay", m.name, "--db", m.url).returncode == 0
 
 
