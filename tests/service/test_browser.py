@@ -78,6 +78,8 @@ def test_sign_in_report_and_see_gamma1(
     wait.until(lambda b: len(b.find_elements(By.CSS_SELECTOR, "#sites tbody tr")) == 5)
     assert len(browser.find_elements(By.CSS_SELECTOR, "#sites tbody tr.chosen")) == 1
     assert len(browser.find_elements(By.CSS_SELECTOR, "#decisions-chart circle")) == 6
+    belief = browser.find_element(By.ID, "belief").text  # the settings, defaults filled in
+    assert belief == "update laplace, sharing per-site, vbis_samples 256"
     Select(browser.find_element(By.ID, "report-site")).select_by_visible_text("crater")
     Select(browser.find_element(By.ID, "report-label")).select_by_visible_text("salts")
     browser.find_element(By.ID, "report-button").click()
@@ -235,5 +237,57 @@ def test_the_page_explains_its_choices(db_url: str, browser: WebDriver, tmp_path
         older = cells("reports")
         page2 = api("/reports?page=2&per_page=10")["reports"]
         assert [r[0] for r in older] == [str(r["event_id"]) for r in page2] and len(older) == 3
+    finally:
+        server.stop()
+
+
+@pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
+def test_the_page_of_a_shared_belief(db_url: str, browser: WebDriver, tmp_path: Path) -> None:
+    """A mission with a shared belief and readings of one site only: the page names the
+    settings and predicts every site, the unvisited ones too, as the API does, from the one
+    belief (moved from the prior by the readings)."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from .conftest import make_mission
+    from .test_belief import example, toml
+
+    path = tmp_path / "m.toml"
+    path.write_text(toml(example(belief={"sharing": "shared"})))
+    m = make_mission(db_url, path)
+    server = LiveServer(db_url, tmp_path / "server.log")
+    server.start()
+    try:
+        base = f"{server.url}/api/missions/{m.name}"
+        viewer = {"Authorization": f"Bearer {m.tokens['viewer']}"}
+        robot = {"Authorization": f"Bearer {m.tokens['robot']}"}
+        prior = httpx.get(f"{base}/explain", headers=viewer, timeout=30).json()
+        for t in range(4):  # readings of site 0 only
+            r = httpx.post(
+                f"{base}/observations",
+                json={"site": 0, "label": t % 2},
+                headers={**robot, "Idempotency-Key": f"o{t}"},
+                timeout=30,
+            )
+            assert r.status_code == 201
+        ex = httpx.get(f"{base}/explain", headers=viewer, timeout=30).json()
+        for k in range(1, 5):  # never visited, predicted from what site 0 showed
+            assert ex["sites"][k]["visits"] == 0
+            assert ex["sites"][k]["predicted"] != prior["sites"][k]["predicted"]
+        wait = WebDriverWait(browser, 30)
+        browser.get(server.url + "/")
+        browser.find_element(By.ID, "token").send_keys(m.tokens["viewer"])
+        browser.find_element(By.ID, "signin-button").click()
+
+        def predicted() -> list[list[str]]:
+            return browser.execute_script(
+                "return [...document.querySelectorAll('#predicted tbody tr')].map("
+                "r => [...r.querySelectorAll('td')].map(td => td.textContent))"
+            )
+
+        want = [[f"{p:.3f}" for p in s["predicted"]] for s in ex["sites"]]
+        wait.until(lambda b: [row[2:6] for row in predicted()] == want)
+        belief = browser.find_element(By.ID, "belief").text
+        assert belief == "update laplace, sharing shared, vbis_samples 256"
     finally:
         server.stop()
