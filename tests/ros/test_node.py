@@ -51,8 +51,9 @@ def reference(seed: int = SEED, horizon: int = HORIZON) -> SimResult:
     return simulate(sites, CHANNEL, [AgentSpec.parse("aif/psda")], horizon, ss)
 
 
-def assert_equal_to_simulate(out: SimOutcome) -> None:
-    res = reference()
+def assert_equal_to_simulate(out: SimOutcome, res: SimResult | None = None) -> None:
+    """``out`` equals ``res``, by default :func:`reference`'s."""
+    res = reference() if res is None else res
     assert out.arms == res.steps["arm"].tolist()
     assert out.labels == res.steps["label"].tolist()
     np.testing.assert_allclose(out.regret, res.steps["regret"], rtol=0, atol=1e-12)
@@ -153,17 +154,26 @@ def test_example_starts_answers_and_drops_bad_messages(
 
 
 # --------------------------------------------------------------------------- embedded
+@pytest.mark.parametrize("belief", [None, "shared-vbis-em"])
 def test_embedded_mission_equals_simulate_across_a_restart(
-    domain: int, lander: Lander, tmp_path: Path
+    domain: int, lander: Lander, tmp_path: Path, belief: str | None
 ) -> None:
     """A test lander drives a whole mission through the node's services (decisions,
     readings, reports); the node is killed mid-mission and restarted from its saved beliefs;
-    the sites, labels, regret and gamma1 equal simulate()'s for the same seed."""
+    the sites, labels, regret and gamma1 equal simulate()'s for the same seed: for the example
+    mission, and for one with a shared belief updated by VB-IS and an EM reporter (its
+    generator and reports saved with the beliefs)."""
+    from service.test_belief import SETTINGS, example, simulated, toml
+
     state = tmp_path / "beliefs.npz"
+    mission, reporter = EXAMPLE_MISSION, ""
+    if belief is not None:
+        mission, reporter = tmp_path / "mission.toml", "scientist-1"
+        mission.write_text(toml(example(**SETTINGS[belief])))
     config = write_settings(
         tmp_path / "node.toml",
         mode="embedded",
-        mission_file=str(EXAMPLE_MISSION),
+        mission_file=str(mission),
         state_file=str(state),
     )
     node = NodeProcess(config, domain, tmp_path / "node.log", tmp_path)
@@ -187,7 +197,7 @@ def test_embedded_mission_equals_simulate_across_a_restart(
         assert r.accepted and r.n_readings == t, r.message
 
     def report(t: int, site: int, label: int) -> float | None:
-        r = lander.call("report", site=site, label=label, reporter="")
+        r = lander.call("report", site=site, label=label, reporter=reporter)
         assert r.accepted, r.message
         return None if np.isnan(r.gamma1) else float(r.gamma1)
 
@@ -196,7 +206,9 @@ def test_embedded_mission_equals_simulate_across_a_restart(
         out = example_drive(decide, observe, report)
     finally:
         assert node.stop(signal.SIGINT) == 0, node.text()
-    assert_equal_to_simulate(out)
+    assert_equal_to_simulate(
+        out, None if belief is None else simulated(SETTINGS[belief], HORIZON)[0]
+    )
     assert "restored from" in node.text()
     # the restarted node started from exactly the saved beliefs
     assert Agent.load(tmp_path / "beliefs.npz").n_steps == HORIZON

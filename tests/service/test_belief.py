@@ -203,16 +203,8 @@ def test_the_mission_engine_is_the_simulator(name: str) -> None:
     def observe(t: int, site: int, label: int) -> None:
         state.observe(site, label)
 
-    out = drive_lander(
-        lambda t: state.decide()[1],
-        observe,
-        report,
-        spec.x_common,
-        [s.x for s in spec.sites],
-        spec.n_labels,
-        spec.preferred_index,
-        world,
-    )
+    sites = (spec.x_common, [s.x for s in spec.sites], spec.n_labels, spec.preferred_index)
+    out = drive_lander(lambda t: state.decide()[1], observe, report, *sites, world)
     assert out.arms == res.steps["arm"].tolist()
     assert out.labels == res.steps["label"].tolist()
     assert out.gamma1 == res.reports["gamma1"].tolist() and len(out.gamma1) > 0
