@@ -1,7 +1,7 @@
 """The mission file's ``[belief]`` section (what the beliefs are over, their update, VB-IS's
-draws) and the EM reporter: validated by the sweep config's own models, stored only when set,
-used by the engine, snapshots, replay, the API and the ROS node's embedded agent, and bit for
-bit what the simulator computes with the same settings."""
+draws) and the EM reporter: validated by the sweep config's own models, stored unless at its
+defaults, used by the engine, snapshots, replay, the API and the ROS node's embedded agent,
+and bit for bit what the simulator computes with the same settings."""
 
 from __future__ import annotations
 
@@ -133,8 +133,8 @@ def test_belief_mistakes_name_the_field(belief: Any, message: str, tmp_path: Pat
 
 def test_a_mission_without_the_section_is_stored_as_before() -> None:
     """No ``[belief]`` (every mission before it) means BeliefModel's defaults and a stored
-    JSON without a ``belief`` entry: the same digest, so snapshots stay valid; only the
-    settings given are stored, and they reach the agent spec."""
+    JSON without a ``belief`` entry: the same digest, so snapshots stay valid; other
+    settings are stored with the defaults filled in, and they reach the agent spec."""
     before = parse_mission(example())
     assert "belief" not in json.loads(before.to_json())
     assert before.agent_spec().belief == BeliefModel()
@@ -143,7 +143,7 @@ def test_a_mission_without_the_section_is_stored_as_before() -> None:
     assert MissionSpec.from_json(before.to_json()) == before
     for case in SETTINGS.values():
         spec = parse_mission(example(**case))
-        assert json.loads(spec.to_json())["belief"] == case["belief"]
+        assert json.loads(spec.to_json())["belief"] == BeliefModel(**case["belief"]).params()
         assert spec.agent_spec().belief == BeliefModel(**case["belief"])
         assert MissionSpec.from_json(spec.to_json()) == spec
 

@@ -70,9 +70,10 @@ def belief_bytes(n_sites: int, n_context: int, n_labels: int, max_components: in
 def vbis_bytes(n_labels: int, max_components: int | None, n_samples: int | None) -> int:
     """Peak working bytes of one VB-IS belief update (0 under Laplace: ``n_samples`` None): up
     to ``max_components`` mixands (None: one) times F - 1 logit problems each (a negative
-    report naming one label: a problem per label it does not name), each holding :data:`VBIS_ARRAYS_PER_PROBLEM` arrays of
-    ``n_samples`` x F float64 at once. A shared belief (``belief.sharing``) changes neither
-    this nor :func:`belief_bytes`: the batch core keeps the one mixture in every site's slot."""
+    report naming one label: a problem per label it does not name), each holding
+    :data:`VBIS_ARRAYS_PER_PROBLEM` arrays of ``n_samples`` x F float64 at once. A shared
+    belief (``belief.sharing``) changes neither this nor :func:`belief_bytes`: the batch core
+    keeps the one mixture in every site's slot."""
     if n_samples is None:
         return 0
     problems = (1 if max_components is None else max_components) * max(n_labels - 1, 1)

@@ -363,14 +363,12 @@ class MissionSpec(_Strict):
         return agent
 
     def to_json(self) -> str:
-        """The mission file as stored: every field with its defaults filled in, except
-        ``belief``, which holds only the settings given (none: no ``belief`` entry, the JSON of
-        a mission before the section existed, so its digest and snapshots stay valid)."""
+        """The mission file as stored: every field with its defaults filled in (so a default
+        changed later does not change a stored mission), except a ``belief`` at its defaults,
+        left out: the JSON of a mission before the section existed, so its digest and
+        snapshots stay valid."""
         data = self.model_dump(mode="json")
-        belief = self.belief.model_dump(mode="json", exclude_defaults=True)
-        if belief:
-            data["belief"] = belief
-        else:
+        if self.belief == Belief():
             del data["belief"]
         return json.dumps(data, sort_keys=True)
 
