@@ -59,6 +59,15 @@ SETTINGS: dict[str, dict[str, Any]] = {
         "belief": {"sharing": "shared", "update": "vbis", "vbis_samples": 8},
         "reporters": {"scientist-1": {"name": "em"}},
     },
+    "hierarchical-vbis-em": {
+        "belief": {
+            "sharing": "hierarchical",
+            "theta_spread": 0.25,
+            "update": "vbis",
+            "vbis_samples": 8,
+        },
+        "reporters": {"scientist-1": {"name": "em"}},
+    },
 }
 
 
@@ -108,7 +117,8 @@ def test_the_belief_section_is_the_config_schemas() -> None:
 @pytest.mark.parametrize(
     ("belief", "message"),
     [
-        ({"sharing": "joint"}, "belief.sharing: Input should be 'per-site' or 'shared'"),
+        ({"sharing": "joint"}, "belief.sharing: Input should be 'per-site', 'shared'"),
+        ({"sharing": "hierarchical"}, "belief: theta_spread = None: must be set (> 0)"),
         ({"update": "exact"}, "belief.update: Input should be 'laplace' or 'vbis'"),
         ({"vbis_samples": 1}, "belief.vbis_samples: Input should be greater than or equal to 2"),
         ({"vbis_samples": 8.0}, "belief.vbis_samples: Input should be a valid integer"),
@@ -230,17 +240,21 @@ def _events(state: MissionState, n: int, rng: np.random.Generator, user: str | N
             state.report(int(rng.integers(5)), int(rng.integers(4)), False, user)
 
 
-def test_a_snapshot_keeps_the_vbis_generator_and_the_em_reports() -> None:
-    """A snapshot holds VB-IS's generator where it stopped and every report the EM reporter
-    remembers: a state loaded from it goes on bit for bit as the one it was taken of; a
-    snapshot without the generator is refused."""
-    spec = parse_mission(example(**SETTINGS["shared-vbis-em"]))
+@pytest.mark.parametrize("name", ["shared-vbis-em", "hierarchical-vbis-em"])
+def test_a_snapshot_keeps_the_vbis_generator_and_the_em_reports(name: str) -> None:
+    """A snapshot holds VB-IS's generator where it stopped, every report the EM reporter
+    remembers and a hierarchical belief's belief over Theta_0: a state loaded from it goes on
+    bit for bit as the one it was taken of; a snapshot without the generator is refused."""
+    spec = parse_mission(example(**SETTINGS[name]))
     state = MissionState.initial(spec)
     _events(state, 12, np.random.default_rng(1), "scientist-1")
     data, checksum = state.to_snapshot()
     loaded = MissionState.initial(spec)
     loaded.load_snapshot(data, checksum)
     assert loaded.agent.reporters == state.agent.reporters
+    assert loaded.agent.hierarchy_entries().keys() == state.agent.hierarchy_entries().keys()
+    for key, value in state.agent.hierarchy_entries().items():
+        assert np.array_equal(loaded.agent.hierarchy_entries()[key], value)
     for s in (state, loaded):
         _events(s, 12, np.random.default_rng(2), "scientist-1")
     assert fingerprint(loaded) == fingerprint(state)
@@ -270,7 +284,7 @@ def test_em_reporter_is_stored_with_its_reports() -> None:
         REPORTERS.from_dict({"name": "em", "params": {}, "reports": [[0, "x", []]]})
 
 
-@pytest.mark.parametrize("name", ["shared", "vbis-em"])
+@pytest.mark.parametrize("name", ["shared", "vbis-em", "hierarchical-vbis-em"])
 def test_a_restart_from_a_snapshot_is_the_full_replay(
     db_url: str, tmp_path: Path, name: str
 ) -> None:
@@ -323,7 +337,7 @@ def test_a_shared_belief_predicts_every_site_from_the_one_belief(
     store = Store(m.url)
     with TestClient(create_app(store)) as c:
         info = c.get(base, headers=viewer).json()
-        assert info["belief"] == {"sharing": "shared", "update": "laplace", "vbis_samples": 256}
+        assert info["belief"] == BeliefModel(sharing="shared").params()
         prior = c.get(f"{base}/explain", headers=viewer).json()["sites"]
         for t in range(4):  # readings of site 0 only
             key = {"Idempotency-Key": f"o{t}"}

@@ -485,6 +485,31 @@ class Agent:
             ),
         }
 
+    def hierarchy_entries(self) -> dict[str, np.ndarray]:
+        """What a file or snapshot keeps beside the site beliefs under hierarchical sharing:
+        the belief over Theta_0 (``shared_weights`` (M,), ``shared_means`` (M, d),
+        ``shared_covs`` (M, d, d)) and the sites' own flags (``own`` (K,), int8); empty
+        otherwise (read back by :func:`read_hierarchy`)."""
+        if not self.model.belief.hierarchical:
+            return {}
+        shared, own = self.state.hierarchy()
+        b = shared.mixture((0, 0))
+        return {
+            "shared_weights": b.weights,
+            "shared_means": b.means,
+            "shared_covs": b.covs,
+            "own": own[0].astype(np.int8),
+        }
+
+    def set_hierarchy(self, shared: GaussianMixture, own: np.ndarray) -> None:
+        """Put the belief over Theta_0 and the sites' own flags (K,) of
+        :func:`read_hierarchy` in place (hierarchical sharing), the site beliefs unchanged."""
+        self.state.hierarchy()  # a ValueError unless the state has them
+        self._set_state(
+            self.state.replace(shared=MixtureBatch.of([[shared]]), own=own[None]),
+            beliefs_changed=False,
+        )
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Save beliefs, counts and components to ``path`` (``.npz``), atomically and durably
         (the file is fsynced before it replaces the old one, then its directory is)."""
@@ -503,11 +528,7 @@ class Agent:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
-        if self.model.belief.hierarchical:  # the belief over Theta_0, and the sites' own
-            shared, own = self.state.hierarchy()
-            b = shared.mixture((0, 0))
-            arrays["shared_weights"], arrays["shared_means"] = b.weights, b.means
-            arrays["shared_covs"], arrays["own"] = b.covs, own[0].astype(np.int8)
+        arrays.update(self.hierarchy_entries())
         arrays["checksum"] = np.array(agent_checksum(arrays))
         buffer = io.BytesIO()
         np.savez(buffer, allow_pickle=False, **arrays)
@@ -652,6 +673,20 @@ def _components_v1(meta: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def read_hierarchy(data: Any, n_sites: int) -> tuple[GaussianMixture, np.ndarray]:
+    """The belief over Theta_0 and the sites' own flags (K,) of the entries ``data`` of
+    :meth:`Agent.hierarchy_entries` (a file's or a snapshot's), validated; a ``ValueError``
+    saying what is wrong otherwise."""
+    w = _array(data, "shared_weights", 1)
+    m = _array(data, "shared_means", 2)
+    c = _array(data, "shared_covs", 3)
+    GaussianMixture(w, m, c)  # validates (shapes, weights sum to 1, SPD) ...
+    own = _array(data, "own", 1)
+    if own.shape != (n_sites,) or not np.isin(own, (0.0, 1.0)).all():
+        raise ValueError(f"own must be {n_sites} flags 0 or 1, got {own}")
+    return GaussianMixture.unchecked(w, m, c), own.astype(bool)  # ... and keeps the bits
+
+
 def restore_generator(state: Any) -> np.random.Generator:
     """The generator whose bit generator's state is ``state`` (``bit_generator.state``, as
     saved files and mission snapshots store a VB-IS generator); a ``ValueError`` otherwise."""
@@ -719,14 +754,7 @@ def _load(path: Path) -> Agent:
         shared = None  # hierarchical sharing: the belief over Theta_0 and the own sites
         belief = parts.get("belief")
         if isinstance(belief, BeliefModel) and belief.hierarchical:
-            w = _array(data, "shared_weights", 1)
-            m = _array(data, "shared_means", 2)
-            c = _array(data, "shared_covs", 3)
-            GaussianMixture(w, m, c)
-            own = _array(data, "own", 1)
-            if own.shape != (n_sites,) or not np.isin(own, (0.0, 1.0)).all():
-                raise ValueError(f"own must be {n_sites} flags 0 or 1, got {own}")
-            shared = (GaussianMixture.unchecked(w, m, c), own.astype(bool))
+            shared = read_hierarchy(data, n_sites)
         true_psi = _array(data, "true_psi", 1) if "true_psi" in data else None
         counts, successes = _array(data, "counts", 1), _array(data, "successes", 1)
         tallies = (

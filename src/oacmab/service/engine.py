@@ -26,7 +26,7 @@ import numpy as np
 from scipy.special import softmax
 
 from ..agent import Agent
-from ..agent.agent import LOG_ENTRIES, agent_checksum, restore_generator
+from ..agent.agent import LOG_ENTRIES, agent_checksum, read_hierarchy, restore_generator
 from ..fusion import REPORTERS, FusionInfo
 from ..mixture import GaussianMixture
 from .mission import MissionSpec, parse_mission
@@ -236,6 +236,7 @@ class MissionState:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
+        arrays.update(a.hierarchy_entries())  # the agent's state beside the site beliefs
         checksum = agent_checksum(arrays)
         arrays["checksum"] = np.array(checksum)
         buffer = io.BytesIO()
@@ -264,6 +265,8 @@ class MissionState:
         self.reports = _entry(entries, "reports", (n_sites,), np.int64)
         self.scores = _entry(entries, "scores", (n_sites,), np.float64)
         a.beliefs = _snapshot_beliefs(entries, n_sites, a.beliefs[0].dim)
+        if a.model.belief.hierarchical:
+            a.set_hierarchy(*read_hierarchy(entries, n_sites))
         if set(meta["reporters"]) != set(a.reporters):
             raise ValueError("other reporters than the mission declares")
         a.reporters = {n: REPORTERS.from_dict(meta["reporters"][n]) for n in a.reporters}

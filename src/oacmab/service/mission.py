@@ -415,7 +415,8 @@ def _check_memory(spec: MissionSpec, source: str) -> None:
     :data:`~oacmab.runner.resources.MISSION_MEMORY_MAX` (the sweep runner's estimate,
     :func:`~oacmab.runner.resources.belief_bytes`)."""
     m = spec.reduction.params.get("max_components")
-    beliefs = belief_bytes(spec.n_sites, spec.n_context, spec.n_labels, m)
+    held = spec.n_sites + (spec.belief.sharing == "hierarchical")  # + the belief over Theta_0
+    beliefs = belief_bytes(held, spec.n_context, spec.n_labels, m)
     d = spec.n_context * spec.n_labels
     if beliefs > MISSION_MEMORY_MAX:
         raise ConfigError(

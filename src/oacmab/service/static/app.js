@@ -261,7 +261,7 @@ async function refresh() {
     $("policy").textContent = state.info.policy;
     $("fusion").textContent = state.info.fusion + " (FP " + state.info.fp_rate + ")";
     $("belief").textContent = Object.entries(state.info.belief)
-      .map(([k, v]) => k + " " + v).join(", ");
+      .filter(([, v]) => v !== null).map(([k, v]) => k + " " + v).join(", ");
     $("preferred").textContent = state.info.labels[state.info.preferred_label];
     $("updated").textContent = new Date().toISOString().slice(11, 19);
     renderSites(); renderWhy(); renderPredicted(); renderDecisions(); renderPsi();
