@@ -171,13 +171,13 @@ def test_mission_simulate_equals_simulate(live: tuple[LiveServer, Mission], tmp_
     assert cli("mission", "replay", m.name, "--db", m.url).returncode == 0
 
 
-@pytest.mark.parametrize("name", ["shared", "vbis-em"])
+@pytest.mark.parametrize("name", ["shared", "vbis-em", "hierarchical-vbis-em"])
 def test_mission_simulate_equals_simulate_with_belief_settings(
     db_url: str, tmp_path: Path, name: str
 ) -> None:
-    """A mission with a shared belief, or with VB-IS updates and an EM reporter, flown over
-    HTTP by ``mission simulate`` decides and fuses as ``simulate()`` with the same settings
-    does, bit for bit; its log replays."""
+    """A mission with a shared belief, with VB-IS updates and an EM reporter, or with both
+    and a hierarchical belief, flown over HTTP by ``mission simulate``, decides and fuses as
+    ``simulate()`` with the same settings does, bit for bit; its log replays."""
     path = tmp_path / "m.toml"
     path.write_text(toml(example(**SETTINGS[name])))
     m = make_mission(db_url, path)
