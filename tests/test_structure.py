@@ -348,6 +348,11 @@ def test_thompson_draws_one_theta_for_all_sites_of_a_shared_belief() -> None:
     theta = belief.means[0] + np.linalg.cholesky(belief.covs[0]) @ rng.standard_normal(6)
     expected = softmax(ctx @ theta.reshape(2, 3), axis=1)[:, 0]
     np.testing.assert_allclose(got, expected, rtol=1e-12)
+    # Agent.view() is what decide() decides from: the policy called on it draws the same
+    view = shared.view()
+    assert view.shared and not per_site.view().shared
+    again = ThompsonSampling().decide(np.random.default_rng(3), view).scores
+    np.testing.assert_array_equal(again, got)
 
 
 def test_shared_belief_needs_one_prior() -> None:

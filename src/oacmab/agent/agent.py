@@ -343,8 +343,9 @@ class Agent:
 
     # ----------------------------------------------------------------------------- loop
     def view(self) -> DecisionView:
-        """The read-only view a policy decides from (run 0 of the state's view)."""
-        return self.state.view().run(0)
+        """The read-only view a policy decides from (run 0 of the state's view; ``shared``
+        set under ``belief.sharing = "shared"``, as :meth:`decide` sees it)."""
+        return self.state.view(self.model.belief.shared).run(0)
 
     def decide(self, rng: np.random.Generator) -> Decision:
         """The site to visit next and the policy's scores of every site (why it was chosen)."""

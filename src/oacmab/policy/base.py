@@ -39,6 +39,8 @@ class DecisionView:
         The step about to be taken (1-based).
     true_psi : (K,) or None
         The true :math:`\\psi_k`; only the oracle reads it, and only simulations supply it.
+    shared : bool
+        Every site's belief is the same belief over one shared Theta (:attr:`BatchView.shared`).
     """
 
     beliefs: tuple[GaussianMixture, ...]
@@ -49,6 +51,7 @@ class DecisionView:
     successes: FloatArray
     t: int
     true_psi: FloatArray | None = None
+    shared: bool = False
 
     @property
     def n_sites(self) -> int:
@@ -116,6 +119,7 @@ class BatchView:
             successes=self.successes[r],
             t=int(self.t[r]),
             true_psi=None if self.true_psi is None else self.true_psi[r],
+            shared=self.shared,
         )
 
     @classmethod
@@ -130,6 +134,7 @@ class BatchView:
             successes=np.asarray(view.successes, dtype=np.float64)[None],
             t=np.array([view.t], dtype=np.int64),
             true_psi=None if view.true_psi is None else np.asarray(view.true_psi)[None],
+            shared=view.shared,
         )
 
     @property
