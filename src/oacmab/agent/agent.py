@@ -120,8 +120,11 @@ class Agent:
         (:mod:`oacmab.batch.forgetting`; for sites that may change). With an explicit mixture
         prior it forgets toward ``IsotropicPrior()``.
     belief : BeliefModel, default BeliefModel() (Laplace, a belief per site)
-        The update (``"laplace"`` or ``"vbis"``) and what a belief is over (``"per-site"`` or
-        one ``"shared"`` Theta for every site: then every site must have the same prior).
+        The update (``"laplace"`` or ``"vbis"``) and what a belief is over (``"per-site"``,
+        one ``"shared"`` Theta for every site, or ``"hierarchical"``: a shared belief over
+        Theta_0 beside each site's own; both need the same prior for every site, which under
+        ``"hierarchical"`` is Theta_0's, and :attr:`beliefs` are then the sites' beliefs the
+        policy decides from: their own once observed, else the shared one inflated).
     update_rng : numpy.random.Generator or None
         The generator of the VB-IS draws (required with ``belief.update = "vbis"``).
 
@@ -192,7 +195,10 @@ class Agent:
             None if psi is None else psi[None],
             None if update_rng is None else [update_rng],
         )
-        self._beliefs: tuple[GaussianMixture, ...] | None = beliefs
+        # the priors are the sites' beliefs, but under hierarchical sharing Theta_0's prior
+        self._beliefs: tuple[GaussianMixture, ...] | None = (
+            None if self.model.belief.hierarchical else beliefs
+        )
 
     # ------------------------------------------------------------------------ the state
     def __copy__(self) -> Agent:
@@ -337,8 +343,9 @@ class Agent:
 
     # ----------------------------------------------------------------------------- loop
     def view(self) -> DecisionView:
-        """The read-only view a policy decides from (run 0 of the state's view)."""
-        return self.state.view().run(0)
+        """The read-only view a policy decides from (run 0 of the state's view; ``shared``
+        set under ``belief.sharing = "shared"``, as :meth:`decide` sees it)."""
+        return self.state.view(self.model.belief.shared).run(0)
 
     def decide(self, rng: np.random.Generator) -> Decision:
         """The site to visit next and the policy's scores of every site (why it was chosen)."""
@@ -479,6 +486,31 @@ class Agent:
             ),
         }
 
+    def hierarchy_entries(self) -> dict[str, np.ndarray]:
+        """What a file or snapshot keeps beside the site beliefs under hierarchical sharing:
+        the belief over Theta_0 (``shared_weights`` (M,), ``shared_means`` (M, d),
+        ``shared_covs`` (M, d, d)) and the sites' own flags (``own`` (K,), int8); empty
+        otherwise (read back by :func:`read_hierarchy`)."""
+        if not self.model.belief.hierarchical:
+            return {}
+        shared, own = self.state.hierarchy()
+        b = shared.mixture((0, 0))
+        return {
+            "shared_weights": b.weights,
+            "shared_means": b.means,
+            "shared_covs": b.covs,
+            "own": own[0].astype(np.int8),
+        }
+
+    def set_hierarchy(self, shared: GaussianMixture, own: np.ndarray) -> None:
+        """Put the belief over Theta_0 and the sites' own flags (K,) of
+        :func:`read_hierarchy` in place (hierarchical sharing), the site beliefs unchanged."""
+        self.state.hierarchy()  # a ValueError unless the state has them
+        self._set_state(
+            self.state.replace(shared=MixtureBatch.of([[shared]]), own=own[None]),
+            beliefs_changed=False,
+        )
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Save beliefs, counts and components to ``path`` (``.npz``), atomically and durably
         (the file is fsynced before it replaces the old one, then its directory is)."""
@@ -497,6 +529,7 @@ class Agent:
             arrays[f"weights_{k}"] = np.asarray(b.weights)
             arrays[f"means_{k}"] = np.asarray(b.means)
             arrays[f"covs_{k}"] = np.asarray(b.covs)
+        arrays.update(self.hierarchy_entries())
         arrays["checksum"] = np.array(agent_checksum(arrays))
         buffer = io.BytesIO()
         np.savez(buffer, allow_pickle=False, **arrays)
@@ -641,6 +674,36 @@ def _components_v1(meta: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def read_hierarchy(data: Any, n_sites: int) -> tuple[GaussianMixture, np.ndarray]:
+    """The belief over Theta_0 and the sites' own flags (K,) of the entries ``data`` of
+    :meth:`Agent.hierarchy_entries` (a file's or a snapshot's), validated; a ``ValueError``
+    saying what is wrong otherwise."""
+    w = _array(data, "shared_weights", 1)
+    m = _array(data, "shared_means", 2)
+    c = _array(data, "shared_covs", 3)
+    GaussianMixture(w, m, c)  # validates (shapes, weights sum to 1, SPD) ...
+    own = _array(data, "own", 1)
+    if own.shape != (n_sites,) or not np.isin(own, (0.0, 1.0)).all():
+        raise ValueError(f"own must be {n_sites} flags 0 or 1, got {own}")
+    return GaussianMixture.unchecked(w, m, c), own.astype(bool)  # ... and keeps the bits
+
+
+def restore_generator(state: Any) -> np.random.Generator:
+    """The generator whose bit generator's state is ``state`` (``bit_generator.state``, as
+    saved files and mission snapshots store a VB-IS generator); a ``ValueError`` otherwise."""
+    if not isinstance(state, dict) or "bit_generator" not in state:
+        raise ValueError("update_rng must be a bit generator's state")
+    gen = getattr(np.random, str(state["bit_generator"]), None)
+    if not isinstance(gen, type) or not issubclass(gen, np.random.BitGenerator):
+        raise ValueError(f"update_rng names no bit generator: {state['bit_generator']!r}")
+    bits = gen()
+    try:
+        bits.state = state
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"update_rng is not a {state['bit_generator']} state: {exc}") from None
+    return np.random.Generator(bits)
+
+
 def _load(path: Path) -> Agent:
     with np.load(path, allow_pickle=False) as data:
         if "meta" not in data:
@@ -673,17 +736,7 @@ def _load(path: Path) -> Agent:
             if "belief" in meta:  # optional: agents with shared beliefs or VB-IS updates
                 parts["belief"] = BeliefModel(**meta["belief"])
             if "update_rng" in meta:  # the VB-IS generator, where it stopped
-                state = meta["update_rng"]
-                if not isinstance(state, dict) or "bit_generator" not in state:
-                    raise ValueError("update_rng must be a bit generator's state")
-                gen = getattr(np.random, str(state["bit_generator"]), None)
-                if not isinstance(gen, type) or not issubclass(gen, np.random.BitGenerator):
-                    raise ValueError(
-                        f"update_rng names no bit generator: {state['bit_generator']!r}"
-                    )
-                bits = gen()
-                bits.state = state
-                parts["update_rng"] = np.random.Generator(bits)
+                parts["update_rng"] = restore_generator(meta["update_rng"])
         elif fmt == _FORMAT_1:
             parts = _components_v1(meta)
         else:
@@ -699,6 +752,10 @@ def _load(path: Path) -> Agent:
             c = _array(data, f"covs_{k}", 3)
             GaussianMixture(w, m, c)  # validates (shapes, weights sum to 1, SPD) ...
             beliefs.append(GaussianMixture.unchecked(w, m, c))  # ... and keeps the exact bits
+        shared = None  # hierarchical sharing: the belief over Theta_0 and the own sites
+        belief = parts.get("belief")
+        if isinstance(belief, BeliefModel) and belief.hierarchical:
+            shared = read_hierarchy(data, n_sites)
         true_psi = _array(data, "true_psi", 1) if "true_psi" in data else None
         counts, successes = _array(data, "counts", 1), _array(data, "successes", 1)
         tallies = (
@@ -720,10 +777,13 @@ def _load(path: Path) -> Agent:
         contexts,
         meta["n_labels"],
         meta["preferred_label"],
-        prior=beliefs,
+        prior=beliefs if shared is None else [shared[0]] * n_sites,
         true_psi=true_psi,
         **parts,
     )
+    if shared is not None:  # the sites' beliefs as saved (their own, or the inflated shared)
+        state = agent.state.replace(beliefs=MixtureBatch.of([beliefs]), own=shared[1][None])
+        agent._set_state(state)
     for name, arr in (("counts", counts), ("successes", successes)):
         if arr.shape != (n_sites,) or np.any(arr < 0):
             raise ValueError(f"{name} must be {n_sites} non-negative numbers, got {arr}")

@@ -16,7 +16,8 @@ TOML                       derived from
 ``[belief]``               :class:`~oacmab.agent.IsotropicPrior` (``prior_*``),
                            :class:`~oacmab.agent.Preference` (``preference_*``),
                            :class:`~oacmab.batch.BeliefModel` (``update``, ``sharing``,
-                           ``vbis_samples``), the reducer in use and the assumed FP rate
+                           ``theta_spread``, ``vbis_samples``), the reducer in use and the
+                           assumed FP rate
 ``[channel]``              :class:`oacmab.sim.ChannelSpec`
 ``[[scenarios]]``          :class:`oacmab.sim.ScenarioSpec` (+ FP overrides, ``seed_group``)
 =========================  ================================================================
@@ -304,6 +305,12 @@ class ExperimentConfig(_Section):
     scenarios: list[ScenarioSection] = Field(
         ..., min_length=1, description="The scenarios of the sweep (one table each)."
     )
+    record_estimates: bool = Field(
+        default=False,
+        description="Also store every agent's estimation error at t = T in each run "
+        "(estimates.parquet: the predictive label distribution against the true one, "
+        "oacmab.sim.estimates); draws nothing, so the regrets are the same.",
+    )
 
     @field_validator("agents", mode="after")
     @classmethod
@@ -459,6 +466,7 @@ class ExperimentConfig(_Section):
             "belief",
             update=belief.update,
             sharing=belief.sharing,
+            theta_spread=belief.theta_spread,
             vbis_samples=belief.vbis_samples,
         )
         forgetting = _build(
@@ -506,11 +514,18 @@ class ExperimentConfig(_Section):
             "report_delay": self.channel.report_delay,
         }
         seed_index = index if scen.seed_group is None else scen.seed_group
-        return ScenarioPlan(index, scenario, channel, tuple(agents), columns, seed_index)
+        return ScenarioPlan(
+            index, scenario, channel, tuple(agents), columns, seed_index, self.record_estimates
+        )
 
     def normalised(self) -> dict[str, Any]:
-        """The config as plain JSON data with every default filled in."""
-        return self.model_dump(mode="json")
+        """The config as plain JSON data with every default filled in, except
+        ``record_estimates`` when false: an output added later keeps the hash of every config
+        that does not ask for it (their results directories resume)."""
+        data = self.model_dump(mode="json")
+        if not self.record_estimates:
+            del data["record_estimates"]
+        return data
 
 
 def _build(factory: Callable[..., _T], where: str, **kwargs: Any) -> _T:

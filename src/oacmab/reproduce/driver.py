@@ -4,6 +4,9 @@ Layout of ``DIR``::
 
     DIR/<experiment>/            results of a sweep experiment (the runner's layout: manifest,
                                  runs/...), or of the single-run posterior study
+    DIR/varying-fp/runs/*/estimates.parquet
+                                 every agent's estimation error at t = T (the config's
+                                 record_estimates; report.md's estimates statement)
     DIR/figures/<figure>.png|pdf the paper's figures
     DIR/report.md                each statement of Sec. IV-C with the measured numbers
     DIR/final_regrets.parquet    one row per (experiment, scenario, agent, run): the final
@@ -36,7 +39,13 @@ from ..analysis import final_regret
 from ..errors import UserError
 from ..runner.executors import default_workers, make_executor
 from ..sim import AgentSpec, ChannelSpec, ScenarioSpec, simulate
-from ..storage import load_reports, load_results
+from ..storage import (
+    load_estimates,
+    load_reports,
+    load_results,
+    read_manifest,
+    required_files,
+)
 from .experiments import (
     DEFAULT_ROOT_SEED,
     EXPERIMENTS,
@@ -468,6 +477,8 @@ def redraw(out: str | Path) -> tuple[list[Path], Path]:
         steps = load_results(d)
         reports = load_reports(d)
         data[name] = {"steps": steps, "reports": reports}
+        if required_files(read_manifest(d)["config"]):  # the estimation errors at t = T
+            data[name]["estimates"] = load_estimates(d)
         scenarios = list(dict.fromkeys(steps.scenario))
         if name == "human-benefit":
             paths += save_figure(plot_human_benefit(steps, scenarios), figdir / "result_1")
