@@ -5,51 +5,30 @@ the family: a site count, an FP rate, a switching variant, ...), the agent of lo
 final regret, its mean with the 95 % t interval, the runner-up, and the verdict of the
 paper's agents (AIF and TS) against the best: the paired comparison of the claim that the
 paper's agent is lower (the paper's thesis), Holm-adjusted over every comparison of the
-guide; "supported" would mean it beats the best, "contradicted" that it is significantly
-worse, "not detectable" that the runs cannot tell them apart (with the minimum detectable
-effect).
+guide, with both adjusted two-sided p-values (paired t, Wilcoxon signed-rank: a verdict other
+than "not detectable" needs both below 0.05); "supported" would mean it beats the best,
+"contradicted" that it is significantly worse, "not detectable" that the runs cannot tell
+them apart (with the minimum detectable effect).
 
 A family is data: a name, what it covers, and a function from the loaded results to its rows
 (each a label and one row per agent and run, every agent on the same runs). Another study
-adds its families by appending to :data:`FAMILIES`.
+adds its families by appending to :data:`FAMILIES`: the structure study
+(:mod:`oacmab.reproduce.structure`) adds one per family of its own
+(:data:`oacmab.reproduce.structure.GUIDE_FAMILIES`), whose table also heads
+``structure.md``; both are written by :func:`oacmab.reproduce.decision.decision_table`, the
+one code path of best, runner-up and verdicts.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import pandas as pd
 
-from ..analysis import HolmFamily, final_regret, paired_comparison, paired_runs, standard_error
-from .markdown import p_value
-
-Data = dict[str, Any]
-
-
-@dataclass(frozen=True)
-class Row:
-    """One row of the table: ``label`` and ``finals`` (columns agent, run, regret; one row per
-    agent and run, all agents over the same runs); ``paper``: the paper's agents compared
-    with the best."""
-
-    label: str
-    finals: pd.DataFrame
-    paper: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class Family:
-    """A scenario family: its ``name``, the ``experiment`` it needs, what it ``covers`` (one
-    line) and ``rows``: loaded results -> its rows."""
-
-    name: str
-    experiment: str
-    covers: str
-    rows: Callable[[Data], list[Row]]
+from ..analysis import final_regret
+from . import structure
+from .decision import VERDICTS, Data, Family, Row, decision_table
 
 
 def _sweep_rows(
@@ -140,64 +119,13 @@ FAMILIES: list[Family] = [
         "the preferred label switches every 20 (T = 100) or 50 (T = 200) steps, FP 0.2",
         _preference_rows,
     ),
+    *structure.GUIDE_FAMILIES,
 ]
 
 
-def _mean_ci(x: np.ndarray) -> str:
-    from scipy import stats
-
-    se = standard_error(x)
-    if not np.isfinite(se):
-        return f"{x.mean():.2f}"
-    half = float(stats.t.ppf(0.975, x.size - 1)) * se
-    return f"{x.mean():.2f} [{x.mean() - half:.2f}, {x.mean() + half:.2f}]"
-
-
 def guide_lines(data: Data) -> list[str]:
-    """The lines of guide.md from the loaded results ``data`` (two passes: Holm over the
-    guide)."""
-    family = HolmFamily()
-
-    def table() -> list[str]:
-        lines = [
-            "| family | case | runs | best agent: final regret [95 % CI] | runner-up | "
-            "paper's agents against the best (diff, Holm p, MDE): verdict |",
-            "| --- | --- | ---: | --- | --- | --- |",
-        ]
-        for fam in FAMILIES:
-            if fam.experiment not in data:
-                lines.append(f"| {fam.name} | _not run_ (`{fam.experiment}`) | | | | |")
-                continue
-            for row in fam.rows(data):
-                means = row.finals.groupby("agent").regret.mean().sort_values()
-                best, runner = str(means.index[0]), str(means.index[1])
-                xb = row.finals[row.finals.agent == best].regret.to_numpy()
-                tests = [
-                    paired_comparison(
-                        *paired_runs(row.finals, agent, best),
-                        "less",
-                        label=f"{fam.name}, {row.label}: {agent} vs {best}",
-                        names=(agent, best),
-                    )
-                    for agent in row.paper
-                    if agent != best and agent in means.index
-                ]
-                tests = family.take(tests)
-                verdicts = [
-                    f"{t.a}: {t.diff_mean:+.2f}, p {p_value(t.p_t2_holm)}, MDE {t.mde:.2f}: "
-                    f"{t.verdict()}"
-                    for t in tests
-                ]
-                verdicts += [f"{a}: is the best" for a in row.paper if a == best]
-                lines.append(
-                    f"| {fam.name} | {row.label} | {xb.size} | {best}: {_mean_ci(xb)} | "
-                    f"{runner}: {means[runner]:.2f} | {'; '.join(verdicts)} |"
-                )
-        return lines
-
-    table()
-    family.adjust()
-    rows = table()
+    """The lines of guide.md from the loaded results ``data`` (Holm over the guide)."""
+    rows, size = decision_table(FAMILIES, data)
     return [
         "# Which method to fly",
         "",
@@ -206,11 +134,10 @@ def guide_lines(data: Data) -> list[str]:
         "agent of lowest mean final regret with its 95 % t interval, the runner-up's mean, and "
         "the paper's agents (AIF and TS; with PSDA where reports arrive) against the best, "
         "paired over the same runs (paired t and Wilcoxon tests, two-sided, Holm-adjusted over "
-        f"the {family.size} comparisons of this guide). Verdicts: *supported* would mean the "
-        "paper's agent beats the best; *contradicted*: it is significantly worse; *not "
-        "detectable*: the runs cannot tell them apart (MDE: the difference the t test would "
-        "find with 80 % power). Agents: `<policy>/<fusion>`, `none` without reports, `psda` "
-        "with PSDA fusion.",
+        f"the {size} comparisons of this guide). {VERDICTS} Agents: `<policy>/<fusion>`, "
+        "`none` without reports, `psda` with PSDA fusion; in the structure study's families "
+        "(`oacmab reproduce structure`, structure.md) `<policy>[variant]/<fusion>`, plain names "
+        "being the paper's per-site beliefs with Laplace updates.",
         "",
         "Families: " + "; ".join(f"**{f.name}**: {f.covers}" for f in FAMILIES) + ".",
         "",
