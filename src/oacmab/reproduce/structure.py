@@ -31,9 +31,10 @@ so run r of every variant faces the same sites, outcomes and reports (common ran
 and comparisons are paired by run. An agent of variant v is named ``<policy>[v]/<fusion>``
 (``aif[shared]/psda``); the per-site agents keep their plain names.
 
-Every family runs every agent of the baselines issue (:data:`POLICIES`) where its question
-needs them: the sites' families (shared, hierarchical, drift, K100, K1000) all of them, the
-reporter and update families the belief policies whose fusion or update they vary. Its
+Every family runs every agent of the baselines issue (:data:`POLICIES`; K1000 without the
+two of :data:`K1000_LEFT_OUT`, for their cost): the belief policies in every variant, the
+others (which read only the report-weighted counts) beside them, so that each family's row of
+the guide names the best of all. Its
 summary is its rows of ``guide.md`` (:data:`GUIDE_FAMILIES`): the
 best agent of each family against the paper's (:func:`paper_agents`).
 
@@ -216,11 +217,16 @@ def _reporter_family(name: str, description: str, reporter: dict[str, Any]) -> F
         (
             Variant(
                 "per-site",
-                _agents(BELIEF_POLICIES, ("psda", "naive", "none")),
+                _agents(BELIEF_POLICIES, ("psda", "naive", "none"))
+                + _agents(COUNT_POLICIES + OTHER_POLICIES, ("psda", "naive")),
                 {"reporter_model": "true"},
             ),
         ),
-        _psda_claims(),
+        _psda_claims()
+        + tuple(
+            ("PSDA vs naive, other policies", f"{c}/psda", f"{c}/naive")
+            for c in COUNT_POLICIES + OTHER_POLICIES
+        ),
     )
 
 
@@ -292,7 +298,7 @@ FAMILIES: tuple[Family, ...] = (
         {**_SITES, "n_sites": 5},
         {"fp_rate": _FP},
         (
-            Variant("per-site", _agents(BELIEF_POLICIES, ("psda",))),
+            Variant("per-site", _agents(POLICIES, ("psda",))),
             Variant(
                 "vbis", _agents(BELIEF_POLICIES, ("psda",)), {"update": "vbis", "vbis_samples": 64}
             ),
@@ -305,7 +311,7 @@ FAMILIES: tuple[Family, ...] = (
         {**_SITES, "n_sites": 5},
         {"reporters": [{"name": n, "fp_rate": fp} for n, fp in RELIABILITY_REPORTERS]},
         tuple(
-            Variant(model, _agents(BELIEF_POLICIES, ("psda",)), {"reporter_model": model})
+            Variant(model, _agents(POLICIES, ("psda",)), {"reporter_model": model})
             for model in ("learned", "em", "true")
         ),
         tuple(
