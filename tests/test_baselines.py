@@ -234,6 +234,33 @@ def _belief_view(rng: np.random.Generator, n_sites: int, n_labels: int, n_ctx: i
     ), mixtures
 
 
+def test_ids_gain_sums_over_every_site_though_only_winners_are_computed() -> None:
+    """Many sites, most never the best in any draw: the gain equals the definition summed over
+    every site a of alpha_a KL(mean of p_k over the draws with A* = a || mean of p_k), by
+    plain loops (regret_and_gain computes only the sites that win some draw)."""
+    rng = np.random.default_rng(11)
+    n_runs, n_draws, n_sites, n_labels = 2, 40, 60, 4
+    z = rng.normal(size=(n_runs, n_draws, n_sites, n_labels))
+    z[:, :, :5, 1] += 2.0  # five strong sites win almost every draw
+    p = np.exp(z)
+    p /= p.sum(axis=-1, keepdims=True)
+    preferred = np.array([1, 1])
+    _, gain = regret_and_gain(p, preferred)
+    for r in range(n_runs):
+        best = p[r, :, :, 1].argmax(axis=1)
+        assert np.unique(best).size < n_sites // 2
+        mean = p[r].mean(axis=0)
+        for k in range(n_sites):
+            want = 0.0
+            for a in range(n_sites):
+                sel = best == a
+                if not sel.any():
+                    continue
+                cond = p[r, sel, k].mean(axis=0)
+                want += sel.mean() * float(np.sum(cond * np.log(cond / mean[k])))
+            assert gain[r, k] == pytest.approx(max(want, 0.0), rel=1e-12, abs=1e-15)
+
+
 def test_ids_regret_and_information_gain_match_a_monte_carlo_of_the_joint() -> None:
     """Delta and I(A*; Y_k) from label_draws against a direct simulation of (A*, Y_k): theta
     drawn in parameter space, Y_k drawn from softmax(Theta^T x), the mutual information of the

@@ -72,13 +72,16 @@ def regret_and_gain(draws: FloatArray, preferred: IntArray) -> tuple[FloatArray,
         :, None
     ] - psi.mean(axis=1)
     mean = draws.mean(axis=1)  # (R, K, F)
+    # only the sites a that are the best in some draw have alpha_a > 0: the sum over a runs
+    # over those A <= min(K, R S) candidates, so the cost is O(S A K F), not O(S K^2 F)
+    cand = np.flatnonzero(alpha.any(axis=0))  # (A,)
+    won = onehot[:, :, cand]  # (R, S, A)
     given = (
-        np.einsum("rsa,rskf->rakf", onehot, draws)
-        / np.maximum(onehot.sum(axis=1), 1.0)[:, :, None, None]
-    )  # (R, a, K, F)
+        np.einsum("rsa,rskf->rakf", won, draws) / np.maximum(won.sum(axis=1), 1.0)[:, :, None, None]
+    )  # (R, A, K, F)
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(given > 0, given * np.log(given / mean[:, None]), 0.0)
-    gain = np.einsum("ra,rak->rk", alpha, terms.sum(axis=-1))
+    gain = np.einsum("ra,rak->rk", alpha[:, cand], terms.sum(axis=-1))
     return np.maximum(regret, 0.0), np.maximum(gain, 0.0)
 
 

@@ -14,8 +14,7 @@ family                    what changes (C = 3, F = 4, T = 100, reports at FP 0.3
                           hierarchical belief (``sharing = "hierarchical"``, spread 0.25)
 ``drift``                 independent sites (K = 10), x_c redrawn per element w.p. 0.2 a step
 ``K100``, ``K1000``       one shared :math:`\Theta`, K = 100 and 1,000 sites: more sites than
-                          steps (K1000: mixtures capped at 3 mixands, without IDS and
-                          MABWiser: :data:`K1000_LEFT_OUT`)
+                          steps (K1000: mixtures capped at 3 mixands)
 ``confusion``             K = 5; one reporter, FP 0.4, whose wrong reports swap labels 0<->1,
                           2<->3 (a permutation: the preferred label's reports go to label 1)
 ``favourite``             K = 5; one reporter, FP 0.4, whose wrong reports all say label 0
@@ -31,8 +30,8 @@ so run r of every variant faces the same sites, outcomes and reports (common ran
 and comparisons are paired by run. An agent of variant v is named ``<policy>[v]/<fusion>``
 (``aif[shared]/psda``); the per-site agents keep their plain names.
 
-Every family runs every agent of the baselines issue (:data:`POLICIES`; K1000 without the
-two of :data:`K1000_LEFT_OUT`, for their cost): the belief policies in every variant, the
+Every family runs every agent of the baselines issue (:data:`POLICIES`): the belief
+policies in every variant, the
 others (which read only the report-weighted counts) beside them, so that each family's row of
 the guide names the best of all. Its
 summary is its rows of ``guide.md`` (:data:`GUIDE_FAMILIES`): the
@@ -67,7 +66,7 @@ from ..analysis import (
 from ..analysis.inference import POWER
 from .decision import VERDICTS, Data, Row, decision_table
 from .decision import Family as GuideFamily
-from .experiments import STRUCTURE_RUNS, SweepRunner
+from .experiments import SweepRunner
 from .markdown import mean_ci, p_value
 
 NAME = "structure"
@@ -79,15 +78,11 @@ BELIEF_POLICIES = ("aif", "ts")
 COUNT_POLICIES = ("ucb", "egreedy", "softmax", "dts", "bucb", "klucb")
 #: The baselines issue's other agents: information-directed sampling on the per-site Laplace
 #: beliefs and MABWiser's LinUCB (an external library's learner over the sites' contexts).
-#: Not run at K = 1,000 (:data:`K1000_LEFT_OUT`).
+#: The costliest at K = 1,000 (measured there on one core: IDS about 0.2 s a decision, its
+#: pairs of sites growing as K^2; MABWiser about 0.5 s, a refit of 1,000 ridge regressions).
 OTHER_POLICIES = ("ids", "mabwiser")
 #: Every agent's policy, declared once (add further policies here and every family runs them).
 POLICIES = BELIEF_POLICIES + COUNT_POLICIES + OTHER_POLICIES
-#: The policies the K = 1,000 family leaves out, with their measured cost per decision there
-#: (K = 1,000, C = 3, F = 4, T = 100, one core): at 30 runs IDS (its pairs of sites and its
-#: posterior draws grow as K^2) would take about 3,750 s and MABWiser (a refit of 1,000 ridge
-#: regressions each decision) about 1,500 s, against 488 s for the whole study.
-K1000_LEFT_OUT = {"ids": 1.25, "mabwiser": 0.50}
 #: The paper's agents (per-site beliefs, Laplace updates, PSDA), whose verdicts against each
 #: family's best agent guide.md and structure.md report (:func:`paper_agents`).
 PAPER_AGENTS = ("aif/psda", "ts/psda")
@@ -259,27 +254,17 @@ FAMILIES: tuple[Family, ...] = (
     ),
     Family(
         "K1000",
-        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands; not run for "
-        "their cost: "
-        + ", ".join(
-            f"{p} ({s:.2f} s a decision, {s * STRUCTURE_RUNS * 100:,.0f} s of one core at "
-            f"{STRUCTURE_RUNS} runs)"
-            for p, s in K1000_LEFT_OUT.items()
-        ),
+        "one shared Theta, K = 1,000 sites (T = 100), mixtures capped at 3 mixands",
         {**_SITES, "n_sites": 1000, "theta_sharing": "shared"},
         {"fp_rate": _FP},
         (
             Variant(
                 "per-site",
-                _agents(
-                    BELIEF_POLICIES
-                    + tuple(p for p in COUNT_POLICIES + OTHER_POLICIES if p not in K1000_LEFT_OUT),
-                    ("psda",),
-                ),
+                _agents(POLICIES, ("psda",)),
             ),
             Variant("shared", _agents(BELIEF_POLICIES, ("psda",)), {"sharing": "shared"}),
         ),
-        tuple(c for c in _model_claims("psda") if c[2].partition("/")[0] not in K1000_LEFT_OUT),
+        _model_claims("psda"),
         reducer={"runnalls": {"max_components": 3}},
     ),
     _reporter_family(
