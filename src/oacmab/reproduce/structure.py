@@ -393,7 +393,7 @@ def run(
 ) -> tuple[int, int]:
     """Run every family and variant into ``directory`` (one resumable sweep each, through
     ``runner``); returns (runs computed, runs kept). ``meta.json`` records the settings and
-    each sweep's wall time (the cost of VB-IS against Laplace is read from it)."""
+    each sweep's wall time."""
     meta_path = directory / "meta.json"
     old = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     seconds: dict[str, float] = dict(old.get("seconds", {}))
@@ -572,20 +572,17 @@ def _reliability_section(data: dict[str, Any]) -> list[str]:
 
 def _cost_section(meta: dict[str, Any]) -> list[str]:
     seconds = meta.get("seconds", {})
-    lap, vb = seconds.get("vbis-per-site"), seconds.get("vbis-vbis")
     lines = [
         "",
-        "Wall time of each sweep (the call that computed it):",
+        "Wall time of each sweep (the call that computed it). A sweep's time covers all its "
+        "agents: the vbis family's per-site sweep runs every policy, its vbis sweep AIF and TS "
+        "only, so the two are not a cost ratio of VB-IS to Laplace (that is measured per update "
+        "in docs/explanation/structure.md).",
         "",
         "| sweep | seconds |",
         "| --- | ---: |",
     ]
     lines += [f"| {k} | {v:.1f} |" for k, v in seconds.items()]
-    if lap and vb:
-        lines += [
-            "",
-            f"VB-IS against Laplace (the same agents and runs): {vb / lap:.1f} x the wall time.",
-        ]
     return lines
 
 

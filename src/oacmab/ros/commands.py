@@ -49,6 +49,13 @@ def run_node(config: str, ros_args: Sequence[str] = ()) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A SIGINT/SIGTERM shuts the context down from rclpy's signal handler; if that lands
+        # between the executor's check and its next wait set, rclpy raises an RCLError
+        # ("the given context is not valid") instead of ExternalShutdownException: a clean
+        # stop all the same. Anything raised while the context is still up is a real error.
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
