@@ -398,7 +398,7 @@ def test_structure_experiment_runs_and_reports(tmp_path: object) -> None:
         assert f"## {fam.name}: " in text
         assert f"\n| {fam.name} | " in text  # its summary row
     assert "aif[shared]/psda" in text and "ts[vbis]/psda" in text and "ts[em]/psda" in text
-    assert "expected-count rule" in text and "VB-IS against Laplace" in text
+    assert "expected-count rule" in text and "| vbis-vbis |" in text and "not a cost ratio" in text
     finals = structure.final_regrets(out / "structure")
     assert not finals.duplicated(["scenario", "agent", "run"]).any()
 
